@@ -1,0 +1,1 @@
+//! Pure functions on simulation results.

@@ -1,0 +1,3 @@
+//! The command line.
+/// Entry point; returns the process exit status.
+pub fn main() -> i32 { 0 }

@@ -1,0 +1,219 @@
+//! The contact force laws: pure functions of the contact's kinematics and history.
+//! One law serves particle–particle and particle–wall contacts (a wall is a body of infinite
+//! radius and mass, handled through `R*` and `m*`).
+
+use crate::dem::materials::{ContactModel, PairParameters};
+use crate::math::DVec3;
+
+/// What a contact remembers from step to step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ContactHistory {
+    /// Tangential spring displacement, m (in the current contact plane).
+    pub shear: DVec3,
+    /// Rolling-resistance spring torque on body 1, N m.
+    pub rolling: DVec3,
+    /// Reference overlap, m: the normal law acts on `δ − δ_ref` (used for fragments born
+    /// overlapping; 0 for every ordinary contact).
+    pub delta_ref: f64,
+}
+
+/// Geometry and relative motion of one contact at the current step.
+#[derive(Clone, Copy, Debug)]
+pub struct ContactKinematics {
+    /// Unit normal pointing from body 2 to body 1.
+    pub normal: DVec3,
+    /// Geometric overlap `δ` (> 0 in contact), m.
+    pub overlap: f64,
+    /// Velocity of body 1 relative to body 2 at the contact point, m/s.
+    pub rel_vel: DVec3,
+    /// Angular velocity of body 1 minus that of body 2, rad/s.
+    pub rel_omega: DVec3,
+    /// Effective radius `R*`, m.
+    pub r_eff: f64,
+    /// Effective (inertial) mass `m*`, kg.
+    pub m_eff: f64,
+}
+
+/// The result of the force law for one contact in one step.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ContactForce {
+    /// Total contact force on body 1, N (body 2 gets the opposite).
+    pub force: DVec3,
+    /// Rolling-resistance torque on body 1, N m (body 2 gets the opposite).
+    pub rolling_torque: DVec3,
+    /// Normal force magnitude, N (≥ 0).
+    pub normal_force: f64,
+    /// Tangential force magnitude, N.
+    pub tangential_force: f64,
+    /// Current normal stiffness `dF_n/dδ`, N/m (for the servo gain).
+    pub normal_stiffness: f64,
+    /// Elastic energy stored in the contact after this step, J.
+    pub elastic_energy: f64,
+    /// Energy dissipated by sliding and rolling plasticity during this step, J.
+    pub friction_dissipation: f64,
+    /// Energy dissipated by the viscous dashpots during this step, J.
+    pub viscous_dissipation: f64,
+}
+
+/// Computes the force of one contact and advances its history by `dt` (s).
+///
+/// Normal: Hertz `F = (4/3)E*√R* δ^{3/2}` or linear `k_n δ`, on `δ − δ_ref`, plus the dashpot
+/// `γ_n = −2√(5/6) β √(S_n m*)` (linear: `−2β√(k_n m*)`), never attractive. Tangential: spring
+/// `S_t = 8G*√(R*δ)` (linear: `k_s`) on the accumulated displacement, rotated into the current
+/// contact plane, with dashpot while sticking and the Coulomb cap `|F_t| ≤ μF_n`.
+/// Rolling (when `μ_r > 0`): elastic–plastic spring `k_r = 2.25 S_n μ_r² R*²`, capped at `μ_r R* F_n`.
+#[inline]
+pub fn contact_force(
+    p: &PairParameters,
+    k: &ContactKinematics,
+    h: &mut ContactHistory,
+    dt: f64,
+) -> ContactForce {
+    let n = k.normal;
+    let delta = k.overlap - h.delta_ref;
+    if delta <= 0.0 {
+        // Touching but inside the reference overlap (or not touching): no force, forget the spring.
+        h.shear = DVec3::ZERO;
+        h.rolling = DVec3::ZERO;
+        return ContactForce::default();
+    }
+    let (fn_el, sn, st, e_n, damp_factor) = match p.model {
+        ContactModel::HertzMindlin => {
+            let a = (k.r_eff * delta).sqrt();
+            let sn = 2.0 * p.e_star * a;
+            let fn_el = (2.0 / 3.0) * sn * delta;
+            (fn_el, sn, 8.0 * p.g_star * a, 0.4 * fn_el * delta, 2.0 * (5.0f64 / 6.0).sqrt())
+        }
+        ContactModel::Linear { kn, ks } => (kn * delta, kn, ks, 0.5 * kn * delta * delta, 2.0),
+    };
+    let gamma_n = -damp_factor * p.beta * (sn * k.m_eff).sqrt();
+    let gamma_t = -damp_factor * p.beta * (st * k.m_eff).sqrt();
+
+    let vn = k.rel_vel.dot(n);
+    let fn_total = (fn_el - gamma_n * vn).max(0.0);
+    let mut visc = -(fn_total - fn_el) * vn * dt;
+    let mut fric = 0.0;
+
+    // Tangential spring: keep it in the contact plane, same magnitude, then add this step's slip.
+    let vt = k.rel_vel - n * vn;
+    let old = h.shear;
+    let mut s = old - n * old.dot(n);
+    let (l_old, l_new) = (old.length(), s.length());
+    if l_new > 0.0 {
+        s *= l_old / l_new;
+    }
+    s += vt * dt;
+    let ft_el = -st * s;
+    let ft_max = p.friction * fn_total;
+    let ft_el_len = ft_el.length();
+    let ft = if ft_el_len > ft_max {
+        let s_len = s.length();
+        let ratio = if ft_el_len > 0.0 { ft_max / ft_el_len } else { 0.0 };
+        s *= ratio;
+        fric += ft_max * s_len * (1.0 - ratio);
+        -st * s
+    } else {
+        visc += gamma_t * vt.length_squared() * dt;
+        ft_el - gamma_t * vt
+    };
+    h.shear = s;
+    let mut e_el = e_n + 0.5 * st * s.length_squared();
+
+    // Rolling resistance (Ai et al. 2011, model C without its dashpot).
+    let mut rolling_torque = DVec3::ZERO;
+    if p.rolling_friction > 0.0 {
+        let kr = 2.25 * sn * p.rolling_friction.powi(2) * k.r_eff * k.r_eff;
+        let om = k.rel_omega - n * k.rel_omega.dot(n);
+        let old = h.rolling;
+        let mut m = old - n * old.dot(n);
+        let (l_old, l_new) = (old.length(), m.length());
+        if l_new > 0.0 {
+            m *= l_old / l_new;
+        }
+        m -= kr * om * dt;
+        let m_max = p.rolling_friction * k.r_eff * fn_total;
+        let m_len = m.length();
+        if m_len > m_max {
+            fric += m_max * (m_len - m_max) / kr;
+            m *= if m_len > 0.0 { m_max / m_len } else { 0.0 };
+        }
+        h.rolling = m;
+        rolling_torque = m;
+        e_el += 0.5 * m.length_squared() / kr;
+    }
+
+    ContactForce {
+        force: n * fn_total + ft,
+        rolling_torque,
+        normal_force: fn_total,
+        tangential_force: ft.length(),
+        normal_stiffness: sn,
+        elastic_energy: e_el,
+        friction_dissipation: fric,
+        viscous_dissipation: visc,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::materials::Material;
+
+    fn params(model: ContactModel, mu: f64, e: f64) -> PairParameters {
+        let m = Material { youngs_modulus_pa: 1e8, poisson_ratio: 0.25 };
+        PairParameters::new(model, &m, &m, mu, e, 0.0)
+    }
+
+    fn kin(overlap: f64, rel_vel: DVec3) -> ContactKinematics {
+        ContactKinematics {
+            normal: DVec3::Z,
+            overlap,
+            rel_vel,
+            rel_omega: DVec3::ZERO,
+            r_eff: 0.25e-3,
+            m_eff: 1e-6,
+        }
+    }
+
+    #[test]
+    fn static_hertz_force_matches_formula() {
+        let p = params(ContactModel::HertzMindlin, 0.5, 0.5);
+        let mut h = ContactHistory::default();
+        let f = contact_force(&p, &kin(1e-6, DVec3::ZERO), &mut h, 1e-6);
+        let expect = 4.0 / 3.0 * p.e_star * (0.25e-3f64).sqrt() * (1e-6f64).powf(1.5);
+        assert!((f.normal_force - expect).abs() < 1e-12 * expect);
+        assert!((f.elastic_energy - 8.0 / 15.0 * p.e_star * (0.25e-3f64).sqrt() * (1e-6f64).powf(2.5)).abs() < 1e-20);
+    }
+
+    #[test]
+    fn tangential_force_is_capped_by_coulomb() {
+        let p = params(ContactModel::HertzMindlin, 0.3, 0.9);
+        let mut h = ContactHistory::default();
+        let mut f = ContactForce::default();
+        for _ in 0..1000 {
+            f = contact_force(&p, &kin(1e-6, DVec3::new(0.1, 0.0, 0.0)), &mut h, 1e-6);
+        }
+        assert!((f.tangential_force - 0.3 * f.normal_force).abs() < 1e-9 * f.normal_force);
+        assert!(f.force.x < 0.0, "friction opposes sliding");
+        assert!(f.friction_dissipation > 0.0);
+    }
+
+    #[test]
+    fn reference_overlap_removes_the_force() {
+        let p = params(ContactModel::Linear { kn: 1e5, ks: 1e5 }, 0.5, 0.5);
+        let mut h = ContactHistory { delta_ref: 2e-6, ..Default::default() };
+        assert_eq!(contact_force(&p, &kin(1e-6, DVec3::ZERO), &mut h, 1e-6).normal_force, 0.0);
+        h.delta_ref = 0.5e-6;
+        let f = contact_force(&p, &kin(1e-6, DVec3::ZERO), &mut h, 1e-6);
+        assert!((f.normal_force - 1e5 * 0.5e-6).abs() < 1e-12);
+    }
+
+    #[test]
+    fn no_attraction_while_separating_fast() {
+        let p = params(ContactModel::HertzMindlin, 0.5, 0.1);
+        let mut h = ContactHistory::default();
+        let f = contact_force(&p, &kin(1e-9, DVec3::new(0.0, 0.0, 10.0)), &mut h, 1e-6);
+        assert_eq!(f.normal_force, 0.0);
+        assert!(f.force.z >= 0.0);
+    }
+}

@@ -1,0 +1,86 @@
+//! Velocity Verlet, Cundall's local damping and the critical time step.
+
+use crate::dem::materials::{ContactModel, Material, rayleigh_time_step};
+use crate::dem::particles::ParticleSet;
+use crate::math::DVec3;
+use rayon::prelude::*;
+
+/// First half of velocity Verlet: `v += a dt/2`, `ω += α dt/2`, `x += v dt`.
+pub fn kick_drift(p: &mut ParticleSet, force: &[DVec3], torque: &[DVec3], dt: f64) {
+    let h = 0.5 * dt;
+    p.pos
+        .par_iter_mut()
+        .zip(p.vel.par_iter_mut())
+        .zip(p.omega.par_iter_mut())
+        .zip(force.par_iter().zip(torque.par_iter()))
+        .zip(p.inertial_mass.par_iter().zip(p.inertia.par_iter()))
+        .for_each(|((((x, v), w), (f, t)), (m, i))| {
+            *v += *f * (h / m);
+            *w += *t * (h / i);
+            *x += *v * dt;
+        });
+}
+
+/// Second half of velocity Verlet: `v += a dt/2`, `ω += α dt/2`.
+pub fn kick(p: &mut ParticleSet, force: &[DVec3], torque: &[DVec3], dt: f64) {
+    let h = 0.5 * dt;
+    p.vel
+        .par_iter_mut()
+        .zip(p.omega.par_iter_mut())
+        .zip(force.par_iter().zip(torque.par_iter()))
+        .zip(p.inertial_mass.par_iter().zip(p.inertia.par_iter()))
+        .for_each(|(((v, w), (f, t)), (m, i))| {
+            *v += *f * (h / m);
+            *w += *t * (h / i);
+        });
+}
+
+/// Cundall's non-viscous local damping: each component of `f` is reduced by
+/// `alpha |f| sign(v)`. Returns the power it removes, W (≥ 0).
+#[inline]
+pub fn local_damping(f: &mut DVec3, v: DVec3, alpha: f64) -> f64 {
+    if alpha == 0.0 {
+        return 0.0;
+    }
+    let mut power = 0.0;
+    for k in 0..3 {
+        let d = alpha * f[k].abs();
+        if v[k] != 0.0 {
+            let s = v[k].signum();
+            f[k] -= d * s;
+            power += d * v[k].abs();
+        }
+    }
+    power
+}
+
+/// Critical time step of the assembly, s: Rayleigh's over the particle with the smallest
+/// `r √(ρ_inertial)` for Hertz–Mindlin, `√(m/k_n)` for linear springs. Uses inertial (scaled) masses.
+pub fn critical_time_step(p: &ParticleSet, grain: &Material, model: &ContactModel) -> f64 {
+    (0..p.len())
+        .into_par_iter()
+        .map(|i| {
+            let r = p.radius[i];
+            match model {
+                ContactModel::HertzMindlin => {
+                    let rho = p.inertial_mass[i] / crate::dem::particles::sphere_volume(r);
+                    rayleigh_time_step(r, rho, grain)
+                }
+                ContactModel::Linear { kn, .. } => (p.inertial_mass[i] / kn).sqrt(),
+            }
+        })
+        .reduce(|| f64::INFINITY, f64::min)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn local_damping_opposes_velocity() {
+        let mut f = DVec3::new(1.0, -2.0, 0.5);
+        let p = local_damping(&mut f, DVec3::new(1.0, 1.0, 0.0), 0.5);
+        assert_eq!(f, DVec3::new(0.5, -3.0, 0.5));
+        assert!((p - (0.5 + 1.0)).abs() < 1e-15);
+    }
+}

@@ -1,0 +1,397 @@
+//! The simulation world and its time step, a visible pipeline of stages.
+
+use crate::dem::contact::law::ContactHistory;
+use crate::dem::contact::{ContactSet, PairTotals};
+use crate::dem::integrator::{kick, kick_drift, local_damping};
+use crate::dem::materials::PairParameters;
+use crate::dem::particles::{ParticleHandle, ParticleSet};
+use crate::dem::walls::{Wall, wall_force};
+use crate::math::{DVec3, Sym3};
+use rayon::prelude::*;
+use std::time::{Duration, Instant};
+
+/// Particles per parallel work unit of the per-particle stages; fixed so every sum is
+/// taken in the same order on any number of threads.
+pub const PARTICLE_CHUNK: usize = 512;
+/// Most walls a world may have.
+pub const MAX_WALLS: usize = 8;
+
+/// Tuning of the time integration.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SolverParameters {
+    /// Time step, s.
+    pub dt: f64,
+    /// Gravitational acceleration, m/s².
+    pub gravity: DVec3,
+    /// Cundall local damping coefficient α in [0, 1).
+    pub local_damping: f64,
+    /// Verlet skin, m.
+    pub skin: f64,
+}
+
+/// Cumulative energy terms, J. Stored elastic and kinetic energy are states, computed on demand.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EnergyLedger {
+    /// Work done by the walls on the grains, J.
+    pub boundary_work_j: f64,
+    /// Work done by gravity, J.
+    pub gravity_work_j: f64,
+    /// Sliding and rolling friction, J.
+    pub friction_j: f64,
+    /// Viscous dashpots, J.
+    pub viscous_j: f64,
+    /// Local (Cundall) damping, J.
+    pub local_damping_j: f64,
+    /// Energy added (positive) by particle replacements, J.
+    pub replacement_j: f64,
+}
+
+/// Measurements of the last step.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StepReport {
+    /// Total force each wall exerts on the grains, N.
+    pub wall_force: [DVec3; MAX_WALLS],
+    /// Sum of normal stiffnesses of each wall's contacts, N/m.
+    pub wall_stiffness: [f64; MAX_WALLS],
+    /// Number of contacts of each wall.
+    pub wall_contacts: [usize; MAX_WALLS],
+    /// `Σ x_c ⊗ f` over wall contacts, about the origin, N m (`x_c` the contact point).
+    pub wall_moment: Sym3,
+    /// Particle–particle totals.
+    pub pairs: PairTotals,
+    /// Elastic energy stored in wall contacts, J.
+    pub wall_elastic_j: f64,
+    /// Mean |net force| over mean |contact force|.
+    pub unbalanced_ratio: f64,
+}
+
+/// Wall-clock time spent in each stage of the step.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StageTimers {
+    /// First half kick and drift, wall motion.
+    pub integrate: Duration,
+    /// Verlet-list checks and rebuilds.
+    pub neighbours: Duration,
+    /// Particle–particle force law.
+    pub pair_forces: Duration,
+    /// Wall forces, gather per particle, gravity, local damping.
+    pub walls_gather: Duration,
+}
+
+/// A numerical fault detected during a step.
+#[derive(Debug, thiserror::Error)]
+pub enum DemFault {
+    /// A force or position became NaN or infinite.
+    #[error("non-finite force or position on particle id {id} at step {step}: the time step is probably too large")]
+    NonFinite {
+        /// Particle id.
+        id: ParticleHandle,
+        /// Step number.
+        step: u64,
+    },
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct ChunkSums {
+    wall_force: [DVec3; MAX_WALLS],
+    wall_stiffness: [f64; MAX_WALLS],
+    wall_contacts: [usize; MAX_WALLS],
+    wall_moment: Sym3,
+    wall_elastic: f64,
+    wall_friction: f64,
+    wall_viscous: f64,
+    wall_force_sum: f64,
+    local_damping: f64,
+    gravity_power: f64,
+    net_force_sum: f64,
+    bad: Option<usize>,
+}
+
+/// Everything that evolves: particles, walls, contacts and the bookkeeping of the step.
+pub struct World {
+    /// The spheres.
+    pub particles: ParticleSet,
+    /// The walls (at most [`MAX_WALLS`]).
+    pub walls: Vec<Wall>,
+    /// Particle–particle contacts.
+    pub contacts: ContactSet,
+    /// Grain–grain contact parameters.
+    pub pair_params: PairParameters,
+    /// Integration parameters.
+    pub solver: SolverParameters,
+    /// History of each particle's contact with each wall, index `i * walls.len() + w`.
+    pub wall_history: Vec<ContactHistory>,
+    /// Force of each wall on each particle in the last step, N, same indexing.
+    pub wall_force: Vec<DVec3>,
+    /// Net force on each particle (after local damping), N.
+    pub force: Vec<DVec3>,
+    /// Net torque on each particle, N m.
+    pub torque: Vec<DVec3>,
+    /// Steps taken.
+    pub step: u64,
+    /// Simulated time, s.
+    pub time: f64,
+    /// Cumulative energy terms.
+    pub energy: EnergyLedger,
+    /// Measurements of the last step.
+    pub last: StepReport,
+    /// Time spent per stage.
+    pub timers: StageTimers,
+    list_ids: Vec<ParticleHandle>,
+    chunk_sums: Vec<ChunkSums>,
+}
+
+impl World {
+    /// Creates a world; forces are evaluated once so that the first step starts consistent.
+    pub fn new(
+        particles: ParticleSet,
+        walls: Vec<Wall>,
+        pair_params: PairParameters,
+        solver: SolverParameters,
+    ) -> Self {
+        assert!(walls.len() <= MAX_WALLS, "at most {MAX_WALLS} walls");
+        let n = particles.len();
+        let nw = walls.len();
+        let mut w = World {
+            particles,
+            walls,
+            contacts: ContactSet::new(solver.skin),
+            pair_params,
+            solver,
+            wall_history: vec![ContactHistory::default(); n * nw],
+            wall_force: vec![DVec3::ZERO; n * nw],
+            force: vec![DVec3::ZERO; n],
+            torque: vec![DVec3::ZERO; n],
+            step: 0,
+            time: 0.0,
+            energy: EnergyLedger::default(),
+            last: StepReport::default(),
+            timers: StageTimers::default(),
+            list_ids: Vec::new(),
+            chunk_sums: Vec::new(),
+        };
+        w.update_neighbours();
+        w.compute_pair_forces(0.0);
+        let _ = w.gather_forces(0.0);
+        w
+    }
+
+    /// Advances one time step of velocity Verlet. The stages, in order:
+    /// 1. `integrate`: half kick, drift, move the walls;
+    /// 2. `update_neighbours`: rebuild the Verlet list if the skin is used up;
+    /// 3. `compute_pair_forces`: particle–particle force law, per pair;
+    /// 4. `gather_forces`: wall contacts, sum per particle in a fixed order, gravity, local damping;
+    /// 5. `kick`: second half kick.
+    pub fn step(&mut self) -> Result<(), DemFault> {
+        let dt = self.solver.dt;
+        let t0 = Instant::now();
+        let old_wall_force = self.last.wall_force;
+        kick_drift(&mut self.particles, &self.force, &self.torque, dt);
+        for w in &mut self.walls {
+            w.advance(dt);
+        }
+        let t1 = Instant::now();
+        self.update_neighbours();
+        let t2 = Instant::now();
+        self.compute_pair_forces(dt);
+        let t3 = Instant::now();
+        let res = self.gather_forces(dt);
+        let t4 = Instant::now();
+        kick(&mut self.particles, &self.force, &self.torque, dt);
+        // Boundary work, trapezoidal in the wall force.
+        for (k, w) in self.walls.iter().enumerate() {
+            self.energy.boundary_work_j += 0.5 * (old_wall_force[k] + self.last.wall_force[k]).dot(w.velocity) * dt;
+        }
+        self.step += 1;
+        self.time += dt;
+        let t5 = Instant::now();
+        self.timers.integrate += (t1 - t0) + (t5 - t4);
+        self.timers.neighbours += t2 - t1;
+        self.timers.pair_forces += t3 - t2;
+        self.timers.walls_gather += t4 - t3;
+        res
+    }
+
+    /// Rebuilds the Verlet list when a particle has used up half the skin (or the set changed).
+    pub fn update_neighbours(&mut self) {
+        if self.contacts.needs_rebuild(&self.particles.pos) {
+            self.contacts.rebuild(&self.particles, &self.list_ids);
+            self.list_ids = self.particles.id.clone();
+        }
+    }
+
+    fn compute_pair_forces(&mut self, dt: f64) {
+        self.last.pairs = self.contacts.compute_forces(&self.particles, &self.pair_params, dt);
+        self.energy.friction_j += self.last.pairs.friction_j;
+        self.energy.viscous_j += self.last.pairs.viscous_j;
+    }
+
+    fn gather_forces(&mut self, dt: f64) -> Result<(), DemFault> {
+        let n = self.particles.len();
+        let nw = self.walls.len();
+        self.chunk_sums.resize(n.div_ceil(PARTICLE_CHUNK), ChunkSums::default());
+        let (p, walls, contacts) = (&self.particles, &self.walls, &self.contacts);
+        let (g, alpha) = (self.solver.gravity, self.solver.local_damping);
+        let wchunk = PARTICLE_CHUNK * nw.max(1);
+        let mut whist_chunks: Vec<&mut [ContactHistory]> = if nw > 0 {
+            self.wall_history.chunks_mut(wchunk).collect()
+        } else {
+            Vec::new()
+        };
+        let mut wforce_chunks: Vec<&mut [DVec3]> =
+            if nw > 0 { self.wall_force.chunks_mut(wchunk).collect() } else { Vec::new() };
+        whist_chunks.resize_with(self.chunk_sums.len(), || &mut []);
+        wforce_chunks.resize_with(self.chunk_sums.len(), || &mut []);
+        self.force
+            .par_chunks_mut(PARTICLE_CHUNK)
+            .zip(self.torque.par_chunks_mut(PARTICLE_CHUNK))
+            .zip(whist_chunks.into_par_iter().zip(wforce_chunks.into_par_iter()))
+            .zip(self.chunk_sums.par_iter_mut())
+            .enumerate()
+            .for_each(|(c, (((force, torque), (whist, wforce)), sums))| {
+                let mut s = ChunkSums::default();
+                for k in 0..force.len() {
+                    let i = c * PARTICLE_CHUNK + k;
+                    let (mut f, mut t) = contacts.gather(i);
+                    let (x, r, v, om, mi) = (p.pos[i], p.radius[i], p.vel[i], p.omega[i], p.inertial_mass[i]);
+                    for (wi, w) in walls.iter().enumerate() {
+                        let h = &mut whist[k * nw + wi];
+                        match wall_force(w, x, r, v, om, mi, h, dt) {
+                            Some((cf, branch)) => {
+                                f += cf.force;
+                                t += branch.cross(cf.force) + cf.rolling_torque;
+                                wforce[k * nw + wi] = cf.force;
+                                s.wall_force[wi] += cf.force;
+                                s.wall_stiffness[wi] += cf.normal_stiffness;
+                                s.wall_contacts[wi] += 1;
+                                s.wall_moment += Sym3::sym_outer(x + branch, cf.force);
+                                s.wall_elastic += cf.elastic_energy;
+                                s.wall_friction += cf.friction_dissipation;
+                                s.wall_viscous += cf.viscous_dissipation;
+                                s.wall_force_sum += cf.force.length();
+                            }
+                            None => wforce[k * nw + wi] = DVec3::ZERO,
+                        }
+                    }
+                    let fg = g * p.mass[i];
+                    f += fg;
+                    s.gravity_power += fg.dot(v);
+                    s.net_force_sum += f.length();
+                    if !(f.is_finite() && x.is_finite()) && s.bad.is_none() {
+                        s.bad = Some(i);
+                    }
+                    s.local_damping += local_damping(&mut f, v, alpha);
+                    s.local_damping += local_damping(&mut t, om, alpha);
+                    force[k] = f;
+                    torque[k] = t;
+                }
+                *sums = s;
+            });
+        let mut tot = ChunkSums::default();
+        for s in &self.chunk_sums {
+            for w in 0..MAX_WALLS {
+                tot.wall_force[w] += s.wall_force[w];
+                tot.wall_stiffness[w] += s.wall_stiffness[w];
+                tot.wall_contacts[w] += s.wall_contacts[w];
+            }
+            tot.wall_moment += s.wall_moment;
+            tot.wall_elastic += s.wall_elastic;
+            tot.wall_friction += s.wall_friction;
+            tot.wall_viscous += s.wall_viscous;
+            tot.wall_force_sum += s.wall_force_sum;
+            tot.local_damping += s.local_damping;
+            tot.gravity_power += s.gravity_power;
+            tot.net_force_sum += s.net_force_sum;
+            tot.bad = tot.bad.or(s.bad);
+        }
+        self.energy.friction_j += tot.wall_friction;
+        self.energy.viscous_j += tot.wall_viscous;
+        self.energy.local_damping_j += tot.local_damping * dt;
+        self.energy.gravity_work_j += tot.gravity_power * dt;
+        let n_contacts = self.last.pairs.touching + tot.wall_contacts.iter().sum::<usize>();
+        let mean_contact = (self.last.pairs.force_sum_n + tot.wall_force_sum) / n_contacts.max(1) as f64;
+        self.last.wall_force = tot.wall_force;
+        self.last.wall_stiffness = tot.wall_stiffness;
+        self.last.wall_contacts = tot.wall_contacts;
+        self.last.wall_moment = tot.wall_moment;
+        self.last.wall_elastic_j = tot.wall_elastic;
+        self.last.unbalanced_ratio = if mean_contact > 0.0 {
+            tot.net_force_sum / n.max(1) as f64 / mean_contact
+        } else {
+            f64::INFINITY
+        };
+        match tot.bad {
+            Some(i) => Err(DemFault::NonFinite { id: self.particles.id[i], step: self.step }),
+            None => Ok(()),
+        }
+    }
+
+    /// Kinetic energy (translational and rotational, inertial masses), J.
+    pub fn kinetic_energy(&self) -> f64 {
+        let p = &self.particles;
+        let parts: Vec<f64> = (0..p.len())
+            .collect::<Vec<_>>()
+            .par_chunks(PARTICLE_CHUNK)
+            .map(|idx| {
+                idx.iter()
+                    .map(|&i| 0.5 * p.inertial_mass[i] * p.vel[i].length_squared() + 0.5 * p.inertia[i] * p.omega[i].length_squared())
+                    .sum::<f64>()
+            })
+            .collect();
+        parts.iter().sum()
+    }
+
+    /// Elastic energy stored in all contacts after the last step, J.
+    pub fn elastic_energy(&self) -> f64 {
+        self.last.pairs.elastic_j + self.last.wall_elastic_j
+    }
+
+    /// Energy balance residual: external work − (stored + dissipated), J.
+    pub fn energy_residual(&self) -> f64 {
+        let e = &self.energy;
+        e.boundary_work_j + e.gravity_work_j + e.replacement_j
+            - (self.elastic_energy() + self.kinetic_energy() + e.friction_j + e.viscous_j + e.local_damping_j)
+    }
+
+    /// Removes the particles with `keep[i] == false` and appends `added` (already sized and
+    /// moving); per-particle arrays follow, contact history of surviving pairs is kept by id.
+    pub fn replace_particles(&mut self, keep: &[bool], added: &ParticleSet) {
+        let nw = self.walls.len();
+        let mut wh = Vec::with_capacity(self.wall_history.len());
+        let mut wf = Vec::with_capacity(self.wall_force.len());
+        let (mut f, mut t) = (Vec::new(), Vec::new());
+        for (i, &k) in keep.iter().enumerate() {
+            if k {
+                wh.extend_from_slice(&self.wall_history[i * nw..(i + 1) * nw]);
+                wf.extend_from_slice(&self.wall_force[i * nw..(i + 1) * nw]);
+                f.push(self.force[i]);
+                t.push(self.torque[i]);
+            }
+        }
+        self.particles.retain(keep);
+        let p = &mut self.particles;
+        for a in 0..added.len() {
+            p.id.push(added.id[a]);
+            p.pos.push(added.pos[a]);
+            p.vel.push(added.vel[a]);
+            p.omega.push(added.omega[a]);
+            p.radius.push(added.radius[a]);
+            p.mass.push(added.mass[a]);
+            p.inertial_mass.push(added.inertial_mass[a]);
+            p.inertia.push(added.inertia[a]);
+            p.generation.push(added.generation[a]);
+            wh.extend(std::iter::repeat_n(ContactHistory::default(), nw));
+            wf.extend(std::iter::repeat_n(DVec3::ZERO, nw));
+            f.push(DVec3::ZERO);
+            t.push(DVec3::ZERO);
+        }
+        p.next_id = p.next_id.max(added.next_id);
+        self.wall_history = wh;
+        self.wall_force = wf;
+        self.force = f;
+        self.torque = t;
+        // Force a rebuild: indices changed.
+        self.contacts.reference_pos.clear();
+        self.update_neighbours();
+    }
+}

@@ -1,0 +1,1 @@
+//! Test protocols built on the engine.

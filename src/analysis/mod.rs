@@ -1,1 +1,4 @@
-//! Pure functions on simulation results.
+//! Pure functions on simulation results: gradings, sample and particle stresses.
+
+pub mod grading;
+pub mod stress;

@@ -1,3 +1,112 @@
-//! The command line.
+//! The `grainbreak` command line: subcommands, progress bars and exit codes
+//! (0 success, 2 bad config or arguments, 1 failure during a run).
+
+mod run;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+/// grainbreak: DEM oedometer tests with particle crushing.
+#[derive(Parser, Debug)]
+#[command(name = "grainbreak", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run an oedometer test (the embedded default when no CONFIG is given).
+    Run {
+        /// TOML config; see `grainbreak example`.
+        config: Option<PathBuf>,
+        /// Output folder (default: a new folder under runs/ named by date and time).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Start from this packing (CSV `x,y,z,radius`, SI) instead of preparing one.
+        #[arg(long)]
+        packing: Option<PathBuf>,
+        /// Worker threads (overrides solver.threads; 0 = all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Random seed (overrides solver.seed).
+        #[arg(long)]
+        seed: Option<u64>,
+    },
+    /// Print the default config with a comment on every key.
+    Example,
+    /// Validate a config and print the resolved values, the time step and a cost estimate.
+    Check {
+        /// TOML config.
+        config: PathBuf,
+    },
+    /// Run the shared peer benchmark problem and print its speed.
+    Bench {
+        /// Worker threads (0 = all cores).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Timed steps.
+        #[arg(long, default_value_t = 10_000)]
+        steps: usize,
+        /// Untimed warm-up steps.
+        #[arg(long, default_value_t = 1_000)]
+        warmup: usize,
+        /// Tile the 10,000-grain bed N × N times in x–y (N² × 10,000 grains).
+        #[arg(long, default_value_t = 1)]
+        tiles: usize,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// A failure with its exit status.
+pub struct Failure {
+    code: i32,
+    error: anyhow::Error,
+}
+
+impl Failure {
+    /// Bad config or arguments: exit status 2.
+    pub fn usage(error: impl Into<anyhow::Error>) -> Self {
+        Failure { code: 2, error: error.into() }
+    }
+    /// Failure during a run: exit status 1.
+    pub fn run(error: impl Into<anyhow::Error>) -> Self {
+        Failure { code: 1, error: error.into() }
+    }
+}
+
+/// Sets the global thread pool (0 = all cores); returns the thread count.
+pub fn init_threads(n: usize) -> Result<usize, Failure> {
+    let _ = rayon::ThreadPoolBuilder::new().num_threads(n).build_global();
+    Ok(rayon::current_num_threads())
+}
+
 /// Entry point; returns the process exit status.
-pub fn main() -> i32 { 0 }
+pub fn main() -> i32 {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return code;
+        }
+    };
+    let res = match cli.command {
+        Command::Run { config, out, packing, threads, seed } => run::run(config, out, packing, threads, seed),
+        Command::Example => {
+            print!("{}", crate::protocol::config::EXAMPLE_CONFIG);
+            Ok(())
+        }
+        Command::Check { config } => run::check(&config),
+        Command::Bench { threads, steps, warmup, tiles, json } => run::bench(threads, steps, warmup, tiles, json),
+    };
+    match res {
+        Ok(()) => 0,
+        Err(f) => {
+            eprintln!("error: {:#}", f.error);
+            f.code
+        }
+    }
+}

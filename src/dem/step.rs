@@ -391,7 +391,7 @@ impl World {
         self.force = f;
         self.torque = t;
         // Force a rebuild: indices changed.
-        self.contacts.reference_pos.clear();
+        self.contacts.invalidate();
         self.update_neighbours();
     }
 }

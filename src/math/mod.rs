@@ -168,3 +168,15 @@ mod tests {
         assert!((octahedral_shear([3.0, 0.0, 0.0]) - 2f64.sqrt()).abs() < 1e-14);
     }
 }
+
+/// A random stream keyed by (run seed, key, purpose): the same triple always gives the same
+/// numbers, whatever the thread count or the order in which streams are made.
+pub fn stream(seed: u64, key: u64, purpose: u64) -> rand_chacha::ChaCha8Rng {
+    use rand::SeedableRng;
+    let mut s = [0u8; 32];
+    s[..8].copy_from_slice(&seed.to_le_bytes());
+    s[8..16].copy_from_slice(&key.to_le_bytes());
+    s[16..24].copy_from_slice(&purpose.to_le_bytes());
+    s[24..].copy_from_slice(b"grnbreak");
+    rand_chacha::ChaCha8Rng::from_seed(s)
+}

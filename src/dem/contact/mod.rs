@@ -66,6 +66,10 @@ pub struct ContactSet {
     pub skin: f64,
     /// Number of rebuilds so far.
     pub rebuilds: u64,
+    /// Part of the skin reserved for radius growth (m): the displacement criterion uses the
+    /// rest, so a caller that grows radii by at most `growth_allowance / 2` between forced
+    /// rebuilds misses no pair.
+    pub growth_allowance: f64,
     totals: Vec<PairTotals>,
 }
 
@@ -83,7 +87,8 @@ impl ContactSet {
         if self.reference_pos.len() != pos.len() {
             return true;
         }
-        let lim = 0.25 * self.skin * self.skin;
+        let half = 0.5 * (self.skin - self.growth_allowance);
+        let lim = half * half;
         pos.par_iter()
             .zip(self.reference_pos.par_iter())
             .any(|(a, b)| (*a - *b).length_squared() > lim)
@@ -146,6 +151,11 @@ impl ContactSet {
         self.reference_pos = particles.pos.clone();
         self.totals = vec![PairTotals::default(); np.div_ceil(PAIR_CHUNK)];
         self.rebuilds += 1;
+    }
+
+    /// Makes the next [`ContactSet::needs_rebuild`] answer yes.
+    pub fn invalidate(&mut self) {
+        self.reference_pos.clear();
     }
 
     /// Number of candidate pairs.

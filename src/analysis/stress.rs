@@ -1,0 +1,77 @@
+//! Love–Weber particle stresses and the boundary-average stress of a sample
+//! (SCIENCE.md §1–2). Compression is positive.
+
+use crate::dem::World;
+use crate::dem::contact::pair_geometry;
+use crate::dem::particles::sphere_volume;
+use crate::math::{DVec3, Sym3};
+use rayon::prelude::*;
+
+/// Average stress of every particle, Pa: `σ̄ = −(1/V_p) Σ_c x^c ⊗ f^c` (symmetrised) over its
+/// particle and wall contacts, and its number of force-carrying contacts. Contacts whose
+/// reference overlap is still decaying (fragments being separated) are left out.
+pub fn particle_stresses(w: &World) -> (Vec<Sym3>, Vec<u32>) {
+    let p = &w.particles;
+    let c = &w.contacts;
+    let nw = w.walls.len();
+    (0..p.len())
+        .into_par_iter()
+        .map(|k| {
+            let mut s = Sym3::ZERO;
+            let mut n = 0u32;
+            for (pair, is_j) in c.pairs_of(k) {
+                if c.normal_force[pair] <= 0.0 || c.history[pair].delta_ref > 0.0 {
+                    continue;
+                }
+                let (a, b) = (c.i[pair] as usize, c.j[pair] as usize);
+                let (_, _, ca, cb) = pair_geometry(p.pos[a], p.radius[a], p.pos[b], p.radius[b]);
+                let (branch, f) = if is_j { (cb, -c.force[pair]) } else { (ca, c.force[pair]) };
+                s += Sym3::sym_outer(branch, f);
+                n += 1;
+            }
+            for (wi, wall) in w.walls.iter().enumerate() {
+                let f = w.wall_force[k * nw + wi];
+                if f == DVec3::ZERO {
+                    continue;
+                }
+                let (normal, dist) = wall.normal_and_distance(p.pos[k]);
+                let overlap = p.radius[k] - dist;
+                s += Sym3::sym_outer(-normal * (p.radius[k] - 0.5 * overlap), f);
+                n += 1;
+            }
+            (s.scale(-1.0 / sphere_volume(p.radius[k])), n)
+        })
+        .unzip()
+}
+
+/// Boundary-average stress of the sample, Pa: `−(1/V) Σ_wall contacts (x − x₀) ⊗ f`, with `f`
+/// the force a wall exerts on a grain and `x₀` the reference point (mid-height on the axis).
+pub fn boundary_stress(w: &World, x0: DVec3, volume: f64) -> Sym3 {
+    let total: DVec3 = w.last.wall_force.iter().copied().sum();
+    let m = w.last.wall_moment + Sym3::sym_outer(x0, total).scale(-1.0);
+    m.scale(-1.0 / volume)
+}
+
+/// Volume average of the particle stresses, `Σ V_p σ̄_p / V`, Pa.
+pub fn volume_averaged_stress(w: &World, stresses: &[Sym3], volume: f64) -> Sym3 {
+    let mut s = Sym3::ZERO;
+    for (k, t) in stresses.iter().enumerate() {
+        s += t.scale(sphere_volume(w.particles.radius[k]));
+    }
+    s.scale(1.0 / volume)
+}
+
+/// Sum of the inward radial force magnitudes that wall `wall` (a ring) exerts on the grains, N.
+pub fn ring_radial_force(w: &World, wall: usize) -> f64 {
+    let nw = w.walls.len();
+    (0..w.particles.len())
+        .map(|k| {
+            let f = w.wall_force[k * nw + wall];
+            if f == DVec3::ZERO {
+                0.0
+            } else {
+                f.dot(w.walls[wall].normal_and_distance(w.particles.pos[k]).0)
+            }
+        })
+        .sum()
+}

@@ -1,0 +1,163 @@
+//! The run folder: the tables, VTK series, packings, plots and summary a run writes.
+//! Tables are rewritten whole (atomically) at every record, so a stopped run leaves complete
+//! files up to its last recorded state.
+
+use super::atomic::{write_atomic, write_bytes_atomic};
+use super::{plot, vtk};
+use crate::analysis::stress::particle_stresses;
+use crate::protocol::{OedometerTest, Observer, Record};
+use crate::protocol::oedometer::StageProgress;
+use anyhow::Context;
+use std::path::{Path, PathBuf};
+
+/// Columns of `compression.csv`.
+pub const COMPRESSION_COLUMNS: &str = "stage,step,target_pa,sigma_v_pa,sigma_top_pa,sigma_bottom_pa,sigma_h_pa,void_ratio,axial_strain,k0,coordination_number,n_particles,n_crushed,unbalanced_force_ratio,inertial_number,height_m";
+/// Columns of `energy.csv`.
+pub const ENERGY_COLUMNS: &str = "stage,step,boundary_work_j,gravity_work_j,elastic_j,kinetic_j,friction_j,viscous_j,local_damping_j,replacement_j,residual_j";
+
+/// Writes a run folder as the test records its states.
+pub struct RunOutput {
+    /// The folder.
+    pub dir: PathBuf,
+    /// Write VTK files.
+    pub vtk: bool,
+    records: Vec<Record>,
+    vtk_entries: Vec<(f64, String)>,
+    contact_entries: Vec<(f64, String)>,
+    /// Progress callback (progress bar).
+    pub on_progress: Box<dyn FnMut(&StageProgress)>,
+}
+
+impl RunOutput {
+    /// Creates the folder (and `vtk/`, `plots/`).
+    pub fn create(dir: &Path, vtk: bool) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(dir.join("plots")).with_context(|| format!("cannot create {}", dir.display()))?;
+        if vtk {
+            std::fs::create_dir_all(dir.join("vtk")).with_context(|| format!("cannot create {}/vtk", dir.display()))?;
+        }
+        // Fail early on an unwritable folder, before any simulation time is spent.
+        write_bytes_atomic(&dir.join(".write_test"), b"ok").with_context(|| format!("{} is not writable", dir.display()))?;
+        let _ = std::fs::remove_file(dir.join(".write_test"));
+        Ok(RunOutput { dir: dir.into(), vtk, records: Vec::new(), vtk_entries: Vec::new(), contact_entries: Vec::new(), on_progress: Box::new(|_| {}) })
+    }
+
+    fn write_tables(&self) -> std::io::Result<()> {
+        write_atomic(&self.dir.join("compression.csv"), |w| {
+            writeln!(w, "{COMPRESSION_COLUMNS}")?;
+            for r in &self.records {
+                let s = &r.state;
+                writeln!(
+                    w,
+                    "{},{},{:e},{:e},{:e},{:e},{:e},{:.8},{:.8e},{:.6},{:.6},{},{},{:.4e},{:.4e},{:e}",
+                    r.stage, r.step, r.target_pa, s.sigma_v_pa, s.sigma_top_pa, s.sigma_bottom_pa, s.sigma_h_pa, s.void_ratio, r.axial_strain, s.k0,
+                    s.coordination_number, r.n_particles, r.n_crushed, s.unbalanced_force_ratio, r.inertial_number, s.height_m
+                )?;
+            }
+            Ok(())
+        })?;
+        write_atomic(&self.dir.join("energy.csv"), |w| {
+            writeln!(w, "{ENERGY_COLUMNS}")?;
+            for r in &self.records {
+                let e = &r.energy;
+                writeln!(
+                    w,
+                    "{},{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e}",
+                    r.stage, r.step, e.boundary_work_j, e.gravity_work_j, e.elastic_j, e.kinetic_j, e.friction_j, e.viscous_j, e.local_damping_j, e.replacement_j, e.residual_j
+                )?;
+            }
+            Ok(())
+        })
+    }
+
+    fn write_vtk(&mut self, t: &OedometerTest, rec: &Record) -> std::io::Result<()> {
+        let w = &t.world;
+        let p = &w.particles;
+        let (stress, count) = particle_stresses(w);
+        let name = format!("particles_{:04}.vtu", self.records.len() - 1);
+        let pos: Vec<[f64; 3]> = p.pos.iter().map(|x| x.to_array()).collect();
+        let vel: Vec<[f64; 3]> = p.vel.iter().map(|x| x.to_array()).collect();
+        let st: Vec<[f64; 6]> = stress.iter().map(|s| s.0).collect();
+        vtk::write_particles_vtu(
+            &self.dir.join("vtk").join(&name),
+            &vtk::ParticleFrame { ids: &p.id, positions: &pos, radii: &p.radius, velocities: &vel, stress: &st, contact_count: &count },
+        )?;
+        // Force chains: touching pairs and wall contacts.
+        let c = &w.contacts;
+        let (mut ends, mut fnorm, mut ftan, mut force, mut wall) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for k in 0..c.len() {
+            if c.normal_force[k] > 0.0 {
+                let (a, b) = (c.i[k] as usize, c.j[k] as usize);
+                let n = (p.pos[a] - p.pos[b]).normalize_or_zero();
+                let f = c.force[k];
+                ends.push((p.pos[a].to_array(), p.pos[b].to_array()));
+                fnorm.push(c.normal_force[k]);
+                ftan.push((f - n * f.dot(n)).length());
+                force.push(f.to_array());
+                wall.push(false);
+            }
+        }
+        let nw = w.walls.len();
+        for k in 0..p.len() {
+            for (wi, wl) in w.walls.iter().enumerate() {
+                let f = w.wall_force[k * nw + wi];
+                if f != crate::math::DVec3::ZERO {
+                    let (n, d) = wl.normal_and_distance(p.pos[k]);
+                    ends.push((p.pos[k].to_array(), (p.pos[k] - n * d).to_array()));
+                    fnorm.push(f.dot(n).max(0.0));
+                    ftan.push((f - n * f.dot(n)).length());
+                    force.push(f.to_array());
+                    wall.push(true);
+                }
+            }
+        }
+        let cname = format!("contacts_{:04}.vtu", self.records.len() - 1);
+        vtk::write_contacts_vtu(
+            &self.dir.join("vtk").join(&cname),
+            &vtk::ContactFrame { endpoints: &ends, normal_force: &fnorm, tangential_force: &ftan, force: &force, is_wall: &wall },
+        )?;
+        // ParaView's time axis is the record number; the stress is in compression.csv.
+        let idx = self.records.len() as f64 - 1.0;
+        let _ = rec;
+        self.vtk_entries.push((idx, format!("vtk/{name}")));
+        self.contact_entries.push((idx, format!("vtk/{cname}")));
+        vtk::write_pvd(&self.dir.join("particles.pvd"), &self.vtk_entries)?;
+        vtk::write_pvd(&self.dir.join("contacts.pvd"), &self.contact_entries)
+    }
+
+    /// Writes the compression plot from the records so far.
+    pub fn write_plots(&self) -> anyhow::Result<()> {
+        let peak = self.records.iter().map(|r| r.target_pa).fold(0.0, f64::max);
+        let k_peak = self.records.iter().position(|r| r.target_pa == peak).unwrap_or(0);
+        let pts = |rs: &[Record]| rs.iter().map(|r| (r.state.sigma_v_pa, r.state.void_ratio)).collect::<Vec<_>>();
+        let (load, unload) = self.records.split_at((k_peak + 1).min(self.records.len()));
+        let mut unload_pts = pts(unload);
+        if let Some(last) = load.last() {
+            if !unload_pts.is_empty() {
+                unload_pts.insert(0, (last.state.sigma_v_pa, last.state.void_ratio));
+            }
+        }
+        plot::compression_curve(&self.dir.join("plots").join("compression"), &pts(load), &unload_pts)?;
+        Ok(())
+    }
+
+    /// The records written so far.
+    pub fn records(&self) -> &[Record] {
+        &self.records
+    }
+}
+
+impl Observer for RunOutput {
+    fn progress(&mut self, p: &StageProgress) -> Result<(), String> {
+        (self.on_progress)(p);
+        Ok(())
+    }
+
+    fn record(&mut self, t: &OedometerTest, rec: &Record) -> anyhow::Result<()> {
+        self.records.push(*rec);
+        self.write_tables()?;
+        if self.vtk {
+            self.write_vtk(t, rec)?;
+        }
+        Ok(())
+    }
+}

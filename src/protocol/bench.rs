@@ -1,0 +1,108 @@
+//! The shared benchmark problem of `../shared/peers/` (the same in LIGGGHTS, LAMMPS and YADE):
+//! 10,000 spheres in a 22.8 mm box with frictional walls, Hertz–Mindlin with history
+//! (E = 1e8 Pa, ν = 0.25, μ = 0.5, e = 0.5), gravity, a top platen moving down at 0.02 m/s,
+//! fixed time step 1e-6 s, skin 0.1 mm, no numerical damping.
+
+use crate::dem::materials::{ContactModel, Material, PairParameters};
+use crate::dem::{ParticleSet, SolverParameters, Wall, WallShape, World};
+use crate::math::DVec3;
+use std::time::Instant;
+
+/// The benchmark's packing, `x,y,z,radius` (copied from `../shared/peers/common/packing.csv`).
+pub const PEER_PACKING_CSV: &str = include_str!("../../data/peer_packing.csv");
+/// Side of the box, m (`xhi` of `packing.data`).
+pub const BOX_SIDE_M: f64 = 2.28e-2;
+/// Initial platen height, m (`ztop=` of `packing.data`).
+pub const PLATEN_Z_M: f64 = 1.796289201e-2;
+/// Platen speed, m/s (downwards).
+pub const PLATEN_SPEED_M_S: f64 = 0.02;
+
+/// Result of a benchmark run.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct BenchResult {
+    /// Particles.
+    pub particles: usize,
+    /// Timed steps.
+    pub steps: usize,
+    /// Untimed warm-up steps.
+    pub warmup_steps: usize,
+    /// Worker threads.
+    pub threads: usize,
+    /// Wall-clock seconds of the timed steps.
+    pub wall_seconds: f64,
+    /// `particles × steps / wall_seconds`.
+    pub particle_steps_per_second: f64,
+    /// `2 × touching particle pairs / N`, averaged over samples every 2,000 timed steps and both ends.
+    pub contacts_per_particle: f64,
+    /// Force on the top platen at the end, N.
+    pub platen_force_n: f64,
+    /// Verlet-list rebuilds during the timed steps.
+    pub rebuilds: u64,
+    /// Seconds per stage: integrate, neighbours, pair forces, walls+gather.
+    pub stage_seconds: [f64; 4],
+}
+
+/// Builds the benchmark world from `x,y,z,radius` rows (tiled `tiles × tiles` times in x–y).
+pub fn bench_world(rows: &[[f64; 4]], tiles: usize) -> World {
+    let rho = 2650.0;
+    let mut p = ParticleSet::default();
+    for tx in 0..tiles {
+        for ty in 0..tiles {
+            let off = DVec3::new(tx as f64 * BOX_SIDE_M, ty as f64 * BOX_SIDE_M, 0.0);
+            for r in rows {
+                p.push(DVec3::new(r[0], r[1], r[2]) + off, r[3], rho);
+            }
+        }
+    }
+    let m = Material { youngs_modulus_pa: 1e8, poisson_ratio: 0.25 };
+    let params = PairParameters::new(ContactModel::HertzMindlin, &m, &m, 0.5, 0.5, 0.0);
+    let l = BOX_SIDE_M * tiles as f64;
+    let plane = |name: &str, point: DVec3, normal: DVec3, v: f64| Wall {
+        name: name.into(),
+        shape: WallShape::Plane { point, normal },
+        velocity: DVec3::new(0.0, 0.0, v),
+        params,
+    };
+    let walls = vec![
+        plane("x0", DVec3::ZERO, DVec3::X, 0.0),
+        plane("x1", DVec3::new(l, 0.0, 0.0), -DVec3::X, 0.0),
+        plane("y0", DVec3::ZERO, DVec3::Y, 0.0),
+        plane("y1", DVec3::new(0.0, l, 0.0), -DVec3::Y, 0.0),
+        plane("bottom", DVec3::ZERO, DVec3::Z, 0.0),
+        plane("top", DVec3::new(0.0, 0.0, PLATEN_Z_M), -DVec3::Z, -PLATEN_SPEED_M_S),
+    ];
+    let solver = SolverParameters { dt: 1e-6, gravity: DVec3::new(0.0, 0.0, -9.81), local_damping: 0.0, skin: 1e-4 };
+    World::new(p, walls, params, solver)
+}
+
+/// Runs `warmup` untimed and `steps` timed steps on the benchmark world.
+pub fn run_bench(w: &mut World, warmup: usize, steps: usize, threads: usize) -> Result<BenchResult, crate::dem::DemFault> {
+    let cpp = |w: &World| 2.0 * w.last.pairs.touching as f64 / w.particles.len() as f64;
+    for _ in 0..warmup {
+        w.step()?;
+    }
+    let mut samples = vec![cpp(w)];
+    let rebuilds0 = w.contacts.rebuilds;
+    w.timers = Default::default();
+    let t0 = Instant::now();
+    for s in 1..=steps {
+        w.step()?;
+        if s % 2000 == 0 || s == steps {
+            samples.push(cpp(w));
+        }
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    let t = w.timers;
+    Ok(BenchResult {
+        particles: w.particles.len(),
+        steps,
+        warmup_steps: warmup,
+        threads,
+        wall_seconds: secs,
+        particle_steps_per_second: w.particles.len() as f64 * steps as f64 / secs,
+        contacts_per_particle: samples.iter().sum::<f64>() / samples.len() as f64,
+        platen_force_n: w.last.wall_force[5].z.abs(),
+        rebuilds: w.contacts.rebuilds - rebuilds0,
+        stage_seconds: [t.integrate, t.neighbours, t.pair_forces, t.walls_gather].map(|d| d.as_secs_f64()),
+    })
+}

@@ -1,0 +1,544 @@
+//! The run configuration: a TOML file read with serde (`deny_unknown_fields`), every key with a
+//! documented default, then checked by [`Config::validate`], whose errors name the field, the
+//! value and what is allowed. `grainbreak example` prints [`EXAMPLE_CONFIG`], the commented
+//! default, which parses to exactly `Config::default()`.
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The commented default configuration (also the embedded default of `grainbreak run`).
+pub const EXAMPLE_CONFIG: &str = include_str!("default_config.toml");
+
+/// A bad value in a config or on the command line.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("{field} = {value}: {allowed}")]
+pub struct ConfigError {
+    /// Dotted key, e.g. `material.poisson_ratio`.
+    pub field: String,
+    /// The offending value as written.
+    pub value: String,
+    /// What is allowed.
+    pub allowed: String,
+}
+
+fn bad(field: &str, value: impl std::fmt::Display, allowed: &str) -> ConfigError {
+    ConfigError { field: field.into(), value: value.to_string(), allowed: allowed.into() }
+}
+
+/// Grain material.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MaterialConfig {
+    /// Solid density, kg/m³.
+    pub density_kg_m3: f64,
+    /// Young's modulus, Pa.
+    pub youngs_modulus_pa: f64,
+    /// Poisson's ratio.
+    pub poisson_ratio: f64,
+    /// Interparticle friction coefficient.
+    pub friction: f64,
+    /// Coefficient of restitution, (0, 1].
+    pub restitution: f64,
+    /// Rolling friction coefficient (0 = off).
+    pub rolling_friction: f64,
+}
+
+impl Default for MaterialConfig {
+    fn default() -> Self {
+        // Quartz: E ≈ 70 GPa, ν ≈ 0.3 are the values most DEM studies of silica sand use.
+        MaterialConfig {
+            density_kg_m3: 2650.0,
+            youngs_modulus_pa: 70e9,
+            poisson_ratio: 0.3,
+            friction: 0.5,
+            restitution: 0.5,
+            rolling_friction: 0.0,
+        }
+    }
+}
+
+/// Contact law.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ContactModelName {
+    /// Hertz–Mindlin with tangential history.
+    HertzMindlin,
+    /// Linear springs.
+    Linear,
+}
+
+/// Contact model selection.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContactConfig {
+    /// `hertz-mindlin` or `linear`.
+    pub model: ContactModelName,
+    /// Linear model: normal stiffness, N/m.
+    pub normal_stiffness_n_m: f64,
+    /// Linear model: shear stiffness, N/m.
+    pub shear_stiffness_n_m: f64,
+}
+
+impl Default for ContactConfig {
+    fn default() -> Self {
+        ContactConfig { model: ContactModelName::HertzMindlin, normal_stiffness_n_m: 1e6, shear_stiffness_n_m: 7e5 }
+    }
+}
+
+/// How grain sizes are given.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GradingKind {
+    /// Diameters uniform by mass between `d_min_m` and `d_max_m`.
+    Uniform,
+    /// `sieve_m` and `percent_passing` tables.
+    Table,
+    /// A CSV file with columns `sieve_m,percent_passing`.
+    File,
+}
+
+/// The grading of the initial sample.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GradingConfig {
+    /// `uniform`, `table` or `file`.
+    pub kind: GradingKind,
+    /// Uniform: smallest diameter, m.
+    pub d_min_m: f64,
+    /// Uniform: largest diameter, m.
+    pub d_max_m: f64,
+    /// Table: sieve sizes, m, increasing.
+    pub sieve_m: Vec<f64>,
+    /// Table: mass percent passing each sieve, non-decreasing, 0 at the first and 100 at the last.
+    pub percent_passing: Vec<f64>,
+    /// File: path of a `sieve_m,percent_passing` CSV (relative to the config file).
+    pub file: String,
+}
+
+impl Default for GradingConfig {
+    fn default() -> Self {
+        GradingConfig {
+            kind: GradingKind::Uniform,
+            d_min_m: 1.2e-3,
+            d_max_m: 1.8e-3,
+            sieve_m: Vec::new(),
+            percent_passing: Vec::new(),
+            file: String::new(),
+        }
+    }
+}
+
+/// The sample and its preparation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SampleConfig {
+    /// Number of grains.
+    pub n_particles: usize,
+    /// Target void ratio after seating at the first stage stress.
+    pub initial_void_ratio: f64,
+    /// Accepted difference between the reached and the target void ratio.
+    pub void_ratio_tolerance: f64,
+    /// Preparation attempts (bisection on the preparation friction) before accepting the closest.
+    pub preparation_attempts: usize,
+    /// Grading.
+    pub grading: GradingConfig,
+}
+
+impl Default for SampleConfig {
+    fn default() -> Self {
+        SampleConfig {
+            n_particles: 2000,
+            initial_void_ratio: 0.62,
+            void_ratio_tolerance: 0.01,
+            preparation_attempts: 4,
+            grading: GradingConfig::default(),
+        }
+    }
+}
+
+/// The oedometer cell.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CellConfig {
+    /// Inner diameter of the ring, m; 0 = chosen so that the sample height is
+    /// `height_to_diameter` times the diameter.
+    pub diameter_m: f64,
+    /// Sample height over cell diameter when `diameter_m = 0`.
+    pub height_to_diameter: f64,
+    /// Friction coefficient between grains and the ring.
+    pub wall_friction: f64,
+    /// Friction coefficient between grains and the two platens.
+    pub platen_friction: f64,
+    /// Young's modulus of ring and platens, Pa (steel).
+    pub wall_youngs_modulus_pa: f64,
+    /// Poisson's ratio of ring and platens.
+    pub wall_poisson_ratio: f64,
+}
+
+impl Default for CellConfig {
+    fn default() -> Self {
+        CellConfig {
+            diameter_m: 0.0,
+            height_to_diameter: 0.5,
+            wall_friction: 0.1,
+            platen_friction: 0.5,
+            wall_youngs_modulus_pa: 200e9,
+            wall_poisson_ratio: 0.3,
+        }
+    }
+}
+
+/// The stress path.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoadingConfig {
+    /// Explicit list of target top-platen stresses, Pa (overrides the log-spaced series when
+    /// not empty). The first is the seating stress; unloading stages are those below the maximum
+    /// that come after it.
+    pub stages_pa: Vec<f64>,
+    /// Log-spaced loading: first (seating) stress, Pa.
+    pub start_pa: f64,
+    /// Log-spaced loading: largest stress, Pa.
+    pub max_pa: f64,
+    /// Log-spaced loading: stages per decade.
+    pub stages_per_decade: usize,
+    /// Unloading targets after the maximum, Pa, decreasing (may be empty).
+    pub unload_pa: Vec<f64>,
+}
+
+impl Default for LoadingConfig {
+    fn default() -> Self {
+        LoadingConfig {
+            stages_pa: Vec::new(),
+            start_pa: 1e5,
+            max_pa: 2e7,
+            stages_per_decade: 3,
+            unload_pa: vec![5e6, 1e6],
+        }
+    }
+}
+
+impl LoadingConfig {
+    /// The full list of stage targets, Pa.
+    pub fn stage_targets(&self) -> Vec<f64> {
+        if !self.stages_pa.is_empty() {
+            return self.stages_pa.clone();
+        }
+        let mut out = Vec::new();
+        let decades = (self.max_pa / self.start_pa).log10();
+        let n = (decades * self.stages_per_decade as f64 - 1e-9).ceil().max(0.0) as usize;
+        for k in 0..n {
+            out.push(self.start_pa * 10f64.powf(k as f64 / self.stages_per_decade as f64));
+        }
+        out.push(self.max_pa);
+        out.extend(self.unload_pa.iter().copied());
+        out
+    }
+}
+
+/// Solver options.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SolverConfig {
+    /// Time step as a fraction of the critical (Rayleigh) time step.
+    pub time_step_safety: f64,
+    /// Inertial mass over true mass for every grain (1 = off).
+    pub density_scaling: f64,
+    /// Grains smaller than this diameter (m) get the inertial mass of a grain of this size
+    /// (times `density_scaling`), so fragments do not shrink the time step; 0 = off.
+    pub scaling_min_diameter_m: f64,
+    /// Cundall local damping coefficient, [0, 1).
+    pub local_damping: f64,
+    /// A stage is in equilibrium when the unbalanced-force ratio is below this.
+    pub equilibrium_tolerance: f64,
+    /// ... and the top platen stress is within this fraction of its target.
+    pub stress_tolerance: f64,
+    /// Largest inertial number the servo may impose (sets the platen's speed limit).
+    pub max_inertial_number: f64,
+    /// Servo gain as a fraction of the platen contact stiffness (PFC-style), (0, 1].
+    pub servo_gain: f64,
+    /// Steps between equilibrium checks.
+    pub check_interval: usize,
+    /// Give up on a stage after this many steps.
+    pub max_steps_per_stage: usize,
+    /// Verlet skin as a fraction of the smallest diameter.
+    pub skin_fraction: f64,
+    /// Gravity, m/s² (downwards).
+    pub gravity_m_s2: f64,
+    /// Random seed: fixes the run.
+    pub seed: u64,
+    /// Worker threads, 0 = all cores. Results do not depend on it.
+    pub threads: usize,
+}
+
+impl Default for SolverConfig {
+    fn default() -> Self {
+        SolverConfig {
+            time_step_safety: 0.2,
+            density_scaling: 1.0,
+            scaling_min_diameter_m: 0.0,
+            local_damping: 0.7,
+            equilibrium_tolerance: 1e-3,
+            stress_tolerance: 0.01,
+            max_inertial_number: 1e-3,
+            servo_gain: 0.5,
+            check_interval: 100,
+            max_steps_per_stage: 400_000,
+            skin_fraction: 0.1,
+            gravity_m_s2: 9.81,
+            seed: 1,
+            threads: 0,
+        }
+    }
+}
+
+/// Output options.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputConfig {
+    /// Write VTK files for ParaView at every recorded state.
+    pub vtk: bool,
+    /// Write the PNG/SVG plots.
+    pub plots: bool,
+}
+
+impl Default for OutputConfig {
+    fn default() -> Self {
+        OutputConfig { vtk: true, plots: true }
+    }
+}
+
+/// A whole run.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Grain material.
+    pub material: MaterialConfig,
+    /// Contact law.
+    pub contact: ContactConfig,
+    /// Sample.
+    pub sample: SampleConfig,
+    /// Oedometer cell.
+    pub cell: CellConfig,
+    /// Stress path.
+    pub loading: LoadingConfig,
+    /// Solver.
+    pub solver: SolverConfig,
+    /// Outputs.
+    pub output: OutputConfig,
+    /// Folder that relative paths in the config are taken from (not a key).
+    #[serde(skip)]
+    pub base_dir: PathBuf,
+}
+
+/// Reading a config: syntax or unknown keys, or a bad value.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigReadError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// File.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// TOML syntax, a wrong type or an unknown key (the message names line and key).
+    #[error("{path}: {message}")]
+    Parse {
+        /// File.
+        path: String,
+        /// What toml said.
+        message: String,
+    },
+    /// A value out of range.
+    #[error("{path}: {source}")]
+    Invalid {
+        /// File.
+        path: String,
+        /// Which value.
+        source: ConfigError,
+    },
+}
+
+impl Config {
+    /// Parses TOML text (`origin` names it in errors) and validates it.
+    pub fn from_toml(text: &str, origin: &str, base_dir: &Path) -> Result<Config, ConfigReadError> {
+        let mut c: Config = toml::from_str(text)
+            .map_err(|e| ConfigReadError::Parse { path: origin.into(), message: e.to_string() })?;
+        c.base_dir = base_dir.to_path_buf();
+        c.validate().map_err(|source| ConfigReadError::Invalid { path: origin.into(), source })?;
+        Ok(c)
+    }
+
+    /// The embedded default, validated.
+    pub fn embedded_default() -> Config {
+        Config::from_toml(EXAMPLE_CONFIG, "<embedded default>", Path::new(".")).expect("embedded default config is valid")
+    }
+
+    /// The resolved config as TOML, every default filled in.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("config serialises")
+    }
+
+    /// Checks every value against its allowed range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let m = &self.material;
+        pos("material.density_kg_m3", m.density_kg_m3)?;
+        pos("material.youngs_modulus_pa", m.youngs_modulus_pa)?;
+        range("material.poisson_ratio", m.poisson_ratio, -1.0, 0.5, "-1 < value < 0.5")?;
+        nonneg("material.friction", m.friction)?;
+        if !(m.restitution > 0.0 && m.restitution <= 1.0) {
+            return Err(bad("material.restitution", m.restitution, "0 < value <= 1"));
+        }
+        nonneg("material.rolling_friction", m.rolling_friction)?;
+        if self.contact.model == ContactModelName::Linear {
+            pos("contact.normal_stiffness_n_m", self.contact.normal_stiffness_n_m)?;
+            pos("contact.shear_stiffness_n_m", self.contact.shear_stiffness_n_m)?;
+        }
+        let s = &self.sample;
+        if s.n_particles < 2 || s.n_particles > 50_000_000 {
+            return Err(bad("sample.n_particles", s.n_particles, "an integer from 2 to 50000000"));
+        }
+        range("sample.initial_void_ratio", s.initial_void_ratio, 0.3, 3.0, "0.3 < value < 3 (spheres jam near 0.56 when frictionless)")?;
+        pos("sample.void_ratio_tolerance", s.void_ratio_tolerance)?;
+        if s.preparation_attempts == 0 || s.preparation_attempts > 20 {
+            return Err(bad("sample.preparation_attempts", s.preparation_attempts, "an integer from 1 to 20"));
+        }
+        let g = &s.grading;
+        match g.kind {
+            GradingKind::Uniform => {
+                pos("sample.grading.d_min_m", g.d_min_m)?;
+                if !(g.d_max_m >= g.d_min_m) || !g.d_max_m.is_finite() {
+                    return Err(bad("sample.grading.d_max_m", g.d_max_m, "a diameter in m, >= sample.grading.d_min_m"));
+                }
+            }
+            GradingKind::Table => {
+                crate::analysis::grading::GradingCurve::new(g.sieve_m.clone(), g.percent_passing.clone())
+                    .map_err(|e| bad("sample.grading", e, "sieve_m increasing and > 0, percent_passing non-decreasing from 0 to 100, same length >= 2"))?;
+            }
+            GradingKind::File => {
+                if g.file.is_empty() {
+                    return Err(bad("sample.grading.file", "\"\"", "the path of a sieve_m,percent_passing CSV"));
+                }
+            }
+        }
+        let c = &self.cell;
+        if !(c.diameter_m == 0.0 || (c.diameter_m > 0.0 && c.diameter_m.is_finite())) {
+            return Err(bad("cell.diameter_m", c.diameter_m, "0 (automatic) or a diameter in m > 0"));
+        }
+        range("cell.height_to_diameter", c.height_to_diameter, 0.05, 20.0, "0.05 < value < 20")?;
+        nonneg("cell.wall_friction", c.wall_friction)?;
+        nonneg("cell.platen_friction", c.platen_friction)?;
+        pos("cell.wall_youngs_modulus_pa", c.wall_youngs_modulus_pa)?;
+        range("cell.wall_poisson_ratio", c.wall_poisson_ratio, -1.0, 0.5, "-1 < value < 0.5")?;
+        let l = &self.loading;
+        if l.stages_pa.is_empty() {
+            pos("loading.start_pa", l.start_pa)?;
+            if !(l.max_pa >= l.start_pa) || !l.max_pa.is_finite() {
+                return Err(bad("loading.max_pa", l.max_pa, "a stress in Pa >= loading.start_pa"));
+            }
+            if l.stages_per_decade == 0 || l.stages_per_decade > 100 {
+                return Err(bad("loading.stages_per_decade", l.stages_per_decade, "an integer from 1 to 100"));
+            }
+            for (k, &u) in l.unload_pa.iter().enumerate() {
+                let prev = if k == 0 { l.max_pa } else { l.unload_pa[k - 1] };
+                if !(u > 0.0 && u < prev) {
+                    return Err(bad(&format!("loading.unload_pa[{k}]"), u, "decreasing stresses in Pa, > 0 and below the previous stage"));
+                }
+            }
+        } else {
+            for (k, &v) in l.stages_pa.iter().enumerate() {
+                pos(&format!("loading.stages_pa[{k}]"), v)?;
+            }
+        }
+        let v = &self.solver;
+        range("solver.time_step_safety", v.time_step_safety, 0.0, 1.0, "0 < value < 1 (about 0.2)")?;
+        if !(v.density_scaling >= 1.0 && v.density_scaling.is_finite()) {
+            return Err(bad("solver.density_scaling", v.density_scaling, "a factor >= 1 (1 = off)"));
+        }
+        nonneg("solver.scaling_min_diameter_m", v.scaling_min_diameter_m)?;
+        if !(v.local_damping >= 0.0 && v.local_damping < 1.0) {
+            return Err(bad("solver.local_damping", v.local_damping, "0 <= value < 1 (about 0.7)"));
+        }
+        range("solver.equilibrium_tolerance", v.equilibrium_tolerance, 0.0, 1.0, "0 < value < 1 (about 1e-4)")?;
+        range("solver.stress_tolerance", v.stress_tolerance, 0.0, 0.5, "0 < value < 0.5 (about 0.01)")?;
+        range("solver.max_inertial_number", v.max_inertial_number, 0.0, 0.1, "0 < value < 0.1 (quasi-static below 1e-3)")?;
+        if !(v.servo_gain > 0.0 && v.servo_gain <= 1.0) {
+            return Err(bad("solver.servo_gain", v.servo_gain, "0 < value <= 1"));
+        }
+        if v.check_interval == 0 {
+            return Err(bad("solver.check_interval", 0, "an integer >= 1"));
+        }
+        if v.max_steps_per_stage < v.check_interval {
+            return Err(bad("solver.max_steps_per_stage", v.max_steps_per_stage, "an integer >= solver.check_interval"));
+        }
+        range("solver.skin_fraction", v.skin_fraction, 0.0, 2.0, "0 < value < 2 (about 0.1)")?;
+        if !(v.gravity_m_s2 >= 0.0 && v.gravity_m_s2 < 1e3) {
+            return Err(bad("solver.gravity_m_s2", v.gravity_m_s2, "0 <= value < 1000"));
+        }
+        if v.threads > 1024 {
+            return Err(bad("solver.threads", v.threads, "0 (all cores) to 1024"));
+        }
+        Ok(())
+    }
+}
+
+fn pos(field: &str, v: f64) -> Result<(), ConfigError> {
+    if v > 0.0 && v.is_finite() { Ok(()) } else { Err(bad(field, v, "a finite number > 0")) }
+}
+
+fn nonneg(field: &str, v: f64) -> Result<(), ConfigError> {
+    if v >= 0.0 && v.is_finite() { Ok(()) } else { Err(bad(field, v, "a finite number >= 0")) }
+}
+
+fn range(field: &str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<(), ConfigError> {
+    if v > lo && v < hi { Ok(()) } else { Err(bad(field, v, allowed)) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn example_parses_to_the_default() {
+        let c = Config::embedded_default();
+        let mut d = Config::default();
+        d.base_dir = PathBuf::from(".");
+        assert_eq!(c, d);
+    }
+
+    #[test]
+    fn resolved_config_round_trips() {
+        let c = Config::embedded_default();
+        let back = Config::from_toml(&c.to_toml(), "x", Path::new(".")).unwrap();
+        assert_eq!(c, back);
+    }
+
+    fn err(text: &str) -> String {
+        Config::from_toml(text, "t.toml", Path::new(".")).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn bad_inputs_name_the_field() {
+        assert!(err("[material]\npoisson_ratio = 0.7\n").contains("material.poisson_ratio = 0.7"));
+        assert!(err("[material]\nfrictio = 0.5\n").contains("unknown field `frictio`"));
+        assert!(err("[material]\nrestitution = 0\n").contains("0 < value <= 1"));
+        assert!(err("[sample]\nn_particles = 1\n").contains("sample.n_particles"));
+        assert!(err("[loading]\nstart_pa = 1e6\nmax_pa = 1e5\n").contains("loading.max_pa"));
+        assert!(err("[loading]\nunload_pa = [1e6, 5e6]\n").contains("loading.unload_pa[1]"));
+        assert!(err("[contact]\nmodel = \"hooke\"\n").contains("unknown variant `hooke`"));
+        assert!(err("[solver]\nlocal_damping = 1.0\n").contains("solver.local_damping"));
+        assert!(err("[sample.grading]\nkind = \"table\"\nsieve_m = [1e-3, 2e-3]\npercent_passing = [50, 20]\n").contains("sample.grading"));
+        assert!(err("[solver]\nseed = \"x\"\n").contains("invalid type"));
+    }
+
+    #[test]
+    fn log_spaced_stages() {
+        let l = LoadingConfig { start_pa: 1e5, max_pa: 1e7, stages_per_decade: 2, unload_pa: vec![1e6], ..Default::default() };
+        let s = l.stage_targets();
+        assert_eq!(s.len(), 6);
+        assert!((s[1] - 1e5 * 10f64.sqrt()).abs() < 1e-6);
+        assert_eq!(s[4], 1e7);
+        assert_eq!(s[5], 1e6);
+    }
+}

@@ -1,0 +1,262 @@
+//! The oedometer test: a rigid ring between a fixed bottom platen and a servo-controlled top
+//! platen, loaded in stress-controlled stages, each run to equilibrium and recorded.
+
+use crate::analysis::stress::{boundary_stress, ring_radial_force};
+use crate::dem::materials::{ContactModel, Material, PairParameters};
+use crate::dem::{DemFault, ParticleSet, SolverParameters, Wall, WallShape, World};
+use crate::math::DVec3;
+use std::f64::consts::PI;
+
+/// Wall index of the bottom platen.
+pub const BOTTOM: usize = 0;
+/// Wall index of the top platen.
+pub const TOP: usize = 1;
+/// Wall index of the ring.
+pub const RING: usize = 2;
+
+/// Geometry and contact parameters of the cell.
+#[derive(Clone, Copy, Debug)]
+pub struct Cell {
+    /// Inner radius of the ring, m.
+    pub radius_m: f64,
+    /// Grain–ring contact parameters.
+    pub ring: PairParameters,
+    /// Grain–platen contact parameters.
+    pub platen: PairParameters,
+}
+
+impl Cell {
+    /// Cross-section area, m².
+    pub fn area(&self) -> f64 {
+        PI * self.radius_m * self.radius_m
+    }
+
+    /// The three walls with the top platen at height `top_z` (m).
+    pub fn walls(&self, top_z: f64) -> Vec<Wall> {
+        vec![
+            Wall { name: "bottom".into(), shape: WallShape::Plane { point: DVec3::ZERO, normal: DVec3::Z }, velocity: DVec3::ZERO, params: self.platen },
+            Wall {
+                name: "top".into(),
+                shape: WallShape::Plane { point: DVec3::new(0.0, 0.0, top_z), normal: -DVec3::Z },
+                velocity: DVec3::ZERO,
+                params: self.platen,
+            },
+            Wall {
+                name: "ring".into(),
+                shape: WallShape::CylinderInside { center_x: 0.0, center_y: 0.0, radius: self.radius_m },
+                velocity: DVec3::ZERO,
+                params: self.ring,
+            },
+        ]
+    }
+}
+
+/// Height of the top platen, m.
+pub fn top_height(w: &World) -> f64 {
+    match w.walls[TOP].shape {
+        WallShape::Plane { point, .. } => point.z,
+        _ => unreachable!("the top wall is a plane"),
+    }
+}
+
+/// Everything measured on the sample at one instant (SI, compression positive).
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct SampleState {
+    /// Sample height, m.
+    pub height_m: f64,
+    /// Void ratio `V/V_s − 1`.
+    pub void_ratio: f64,
+    /// Mean vertical stress (boundary average, `zz`), Pa.
+    pub sigma_v_pa: f64,
+    /// Top platen force over the area, Pa.
+    pub sigma_top_pa: f64,
+    /// Bottom platen force over the area, Pa.
+    pub sigma_bottom_pa: f64,
+    /// Ring radial force over its contact area, Pa.
+    pub sigma_h_pa: f64,
+    /// `σ_h / σ_v`.
+    pub k0: f64,
+    /// `2 × particle–particle contacts / N`.
+    pub coordination_number: f64,
+    /// Unbalanced-force ratio of the last step.
+    pub unbalanced_force_ratio: f64,
+}
+
+/// Measures the sample. `solid_volume` in m³ (grains plus any mass lost as fines).
+pub fn measure(w: &World, cell: &Cell, solid_volume: f64) -> SampleState {
+    let h = top_height(w);
+    let area = cell.area();
+    let volume = area * h;
+    let sigma = boundary_stress(w, DVec3::new(0.0, 0.0, 0.5 * h), volume);
+    let sigma_v = sigma.0[2];
+    let sigma_h = ring_radial_force(w, RING) / (2.0 * PI * cell.radius_m * h);
+    SampleState {
+        height_m: h,
+        void_ratio: volume / solid_volume - 1.0,
+        sigma_v_pa: sigma_v,
+        sigma_top_pa: -w.last.wall_force[TOP].z / area,
+        sigma_bottom_pa: w.last.wall_force[BOTTOM].z / area,
+        sigma_h_pa: sigma_h,
+        k0: if sigma_v > 0.0 { sigma_h / sigma_v } else { 0.0 },
+        coordination_number: 2.0 * w.last.pairs.touching as f64 / w.particles.len().max(1) as f64,
+        unbalanced_force_ratio: w.last.unbalanced_ratio,
+    }
+}
+
+/// The servo on the top platen: `v = g (σ_target − σ_top)`, with `g` from the current platen
+/// contact stiffness (as PFC's servo), clamped to `max_speed`.
+#[derive(Clone, Copy, Debug)]
+pub struct Servo {
+    /// Fraction of the stiffness-based gain, (0, 1].
+    pub gain: f64,
+    /// Speed limit, m/s.
+    pub max_speed: f64,
+}
+
+impl Servo {
+    /// Platen velocity along z (negative = compressing), m/s.
+    pub fn velocity(&self, target_pa: f64, sigma_top_pa: f64, stiffness_n_m: f64, area: f64, dt: f64) -> f64 {
+        let err = target_pa - sigma_top_pa;
+        let v = if stiffness_n_m > 0.0 { self.gain * err * area / (stiffness_n_m * dt) } else { self.max_speed * err.signum() };
+        -v.clamp(-self.max_speed, self.max_speed)
+    }
+}
+
+/// Why a stage failed.
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    /// A numerical fault in the engine.
+    #[error(transparent)]
+    Fault(#[from] DemFault),
+    /// The stage did not reach equilibrium.
+    #[error(
+        "stage {stage} (target {target_pa:.4e} Pa) did not reach equilibrium in {steps} steps: top stress {sigma_top_pa:.4e} Pa, unbalanced ratio {unbalanced:.2e} (raise solver.max_steps_per_stage or solver.equilibrium_tolerance)"
+    )]
+    NotConverged {
+        /// Stage number.
+        stage: usize,
+        /// Target, Pa.
+        target_pa: f64,
+        /// Steps taken.
+        steps: usize,
+        /// Last top stress, Pa.
+        sigma_top_pa: f64,
+        /// Last unbalanced ratio.
+        unbalanced: f64,
+    },
+    /// A particle left the cell.
+    #[error("particle id {id} left the cell at step {step} (position {pos:?} m): the time step or the servo speed is probably too large")]
+    Escaped {
+        /// Particle id.
+        id: u64,
+        /// Step.
+        step: u64,
+        /// Where, m.
+        pos: [f64; 3],
+    },
+    /// Stopped by the observer.
+    #[error("stopped: {0}")]
+    Stopped(String),
+}
+
+/// Equilibrium and speed settings of a stage run.
+#[derive(Clone, Copy, Debug)]
+pub struct StageControl {
+    /// Servo.
+    pub servo: Servo,
+    /// Unbalanced-force ratio below which the stage is in equilibrium.
+    pub equilibrium_tolerance: f64,
+    /// Relative tolerance on the top stress.
+    pub stress_tolerance: f64,
+    /// Steps between checks.
+    pub check_interval: usize,
+    /// Steps after which the stage fails.
+    pub max_steps: usize,
+}
+
+/// Progress of a running stage, passed to the callback at each check.
+#[derive(Clone, Copy, Debug)]
+pub struct StageProgress {
+    /// Stage number.
+    pub stage: usize,
+    /// Target, Pa.
+    pub target_pa: f64,
+    /// Steps taken in this stage.
+    pub steps: usize,
+    /// Current measurements.
+    pub state: SampleState,
+}
+
+/// Runs the servo towards `target_pa` until equilibrium. `progress` is called at every check and
+/// may stop the run by returning an error message. Returns the steps taken and the largest
+/// platen speed used, m/s.
+pub fn run_stage(
+    w: &mut World,
+    cell: &Cell,
+    solid_volume: f64,
+    stage: usize,
+    target_pa: f64,
+    ctl: &StageControl,
+    progress: &mut dyn FnMut(&StageProgress) -> Result<(), String>,
+) -> Result<usize, StageError> {
+    let area = cell.area();
+    let dt = w.solver.dt;
+    let mut steps = 0usize;
+    loop {
+        let sigma_top = -w.last.wall_force[TOP].z / area;
+        let vz = ctl.servo.velocity(target_pa, sigma_top, w.last.wall_stiffness[TOP], area, dt);
+        w.walls[TOP].velocity = DVec3::new(0.0, 0.0, vz);
+        w.step()?;
+        steps += 1;
+        if steps % ctl.check_interval == 0 {
+            let state = measure(w, cell, solid_volume);
+            check_inside(w, cell)?;
+            progress(&StageProgress { stage, target_pa, steps, state }).map_err(StageError::Stopped)?;
+            let ok_stress = ((state.sigma_top_pa - target_pa) / target_pa).abs() < ctl.stress_tolerance;
+            if ok_stress && state.unbalanced_force_ratio < ctl.equilibrium_tolerance {
+                w.walls[TOP].velocity = DVec3::ZERO;
+                return Ok(steps);
+            }
+            if steps >= ctl.max_steps {
+                return Err(StageError::NotConverged {
+                    stage,
+                    target_pa,
+                    steps,
+                    sigma_top_pa: state.sigma_top_pa,
+                    unbalanced: state.unbalanced_force_ratio,
+                });
+            }
+        }
+    }
+}
+
+/// Fails when a grain has left the cell (through a platen or the ring by more than its radius).
+pub fn check_inside(w: &World, cell: &Cell) -> Result<(), StageError> {
+    let top = top_height(w);
+    let p = &w.particles;
+    for k in 0..p.len() {
+        let x = p.pos[k];
+        let r = p.radius[k];
+        let out = x.z < -r || x.z > top + r || (x.x * x.x + x.y * x.y).sqrt() > cell.radius_m + r || !x.is_finite();
+        if out {
+            return Err(StageError::Escaped { id: p.id[k], step: w.step, pos: x.to_array() });
+        }
+    }
+    Ok(())
+}
+
+/// Time step for an assembly: `safety` × the critical step (inertial masses).
+pub fn time_step(p: &ParticleSet, grain: &Material, model: &ContactModel, safety: f64) -> f64 {
+    safety * crate::dem::integrator::critical_time_step(p, grain, model)
+}
+
+/// Largest platen speed (m/s) that keeps the inertial number `I = ε̇ d √(ρ/σ)` at `i_max` for a
+/// sample of height `h` (m), grain size `d` (m) and inertial density `rho` (kg/m³) under `sigma` (Pa).
+pub fn max_platen_speed(i_max: f64, h: f64, d: f64, rho: f64, sigma: f64) -> f64 {
+    i_max / (d * (rho / sigma).sqrt()) * h
+}
+
+/// Builds solver parameters.
+pub fn solver_parameters(dt: f64, gravity: f64, local_damping: f64, skin: f64) -> SolverParameters {
+    SolverParameters { dt, gravity: DVec3::new(0.0, 0.0, -gravity), local_damping, skin }
+}

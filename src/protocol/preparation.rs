@@ -1,0 +1,209 @@
+//! Sample preparation by radius growth and seating, with the preparation friction adjusted by
+//! bisection until the void ratio after seating matches the target.
+//!
+//! 1. Diameters are drawn from the grading (mass-weighted, seeded).
+//! 2. The cell is sized so that the grains at the target void ratio fill it to the chosen height.
+//! 3. The grains are placed at random without overlap at 80 % of their size (random sequential
+//!    insertion), then grown to full size in the fixed cell with friction `μ_prep`.
+//! 4. The top platen is servo-controlled to the seating stress (the first stage), still with
+//!    `μ_prep`; then the true friction is restored and the sample re-equilibrated.
+//!
+//! Lower `μ_prep` gives a denser sample (frictionless spheres jam near e = 0.56); `μ_prep = μ`
+//! gives the loosest this protocol makes. The friction is bisected on [0, μ] until
+//! `|e − e_target| < tolerance` or the attempts run out (the closest attempt is kept).
+
+use super::oedometer::{Cell, StageControl, StageError, StageProgress, run_stage, top_height};
+use crate::dem::{ParticleSet, SolverParameters, World};
+use crate::math::DVec3;
+use rand::{Rng, RngExt};
+use std::f64::consts::PI;
+
+/// Grain placement: random sequential insertion in a cylinder of radius `cell_r` and height
+/// `height` (m) of spheres with radii `radii` (m), largest first. Returns centres, m.
+pub fn random_placement<R: Rng + ?Sized>(radii: &[f64], cell_r: f64, height: f64, rng: &mut R) -> Result<Vec<DVec3>, String> {
+    let r_max = radii.iter().cloned().fold(0.0, f64::max);
+    let cell = 2.0 * r_max;
+    let key = |x: DVec3| [(x.x / cell).floor() as i64, (x.y / cell).floor() as i64, (x.z / cell).floor() as i64];
+    let mut grid: std::collections::HashMap<[i64; 3], Vec<usize>> = std::collections::HashMap::new();
+    let mut pos: Vec<DVec3> = Vec::with_capacity(radii.len());
+    for (k, &r) in radii.iter().enumerate() {
+        let mut placed = false;
+        for _ in 0..20_000 {
+            let (a, b): (f64, f64) = (rng.random(), rng.random());
+            let rho = (cell_r - r) * a.sqrt();
+            let th = 2.0 * PI * b;
+            let z = r + (height - 2.0 * r) * rng.random::<f64>();
+            let x = DVec3::new(rho * th.cos(), rho * th.sin(), z);
+            let c = key(x);
+            let mut free = true;
+            'search: for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        if let Some(list) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
+                            for &j in list {
+                                let d = radii[j] + r;
+                                if (pos[j] - x).length_squared() < d * d {
+                                    free = false;
+                                    break 'search;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            if free {
+                grid.entry(c).or_default().push(k);
+                pos.push(x);
+                placed = true;
+                break;
+            }
+        }
+        if !placed {
+            return Err(format!("could not place grain {k} of {} without overlap: the cell is too small", radii.len()));
+        }
+    }
+    Ok(pos)
+}
+
+/// Grows every radius from `start_scale` to 1 over `steps` time steps (masses are those of the
+/// full size throughout), rebuilding the contact list whenever the growth could use up the
+/// part of the skin reserved for it.
+pub fn grow_radii(w: &mut World, full_radius: &[f64], start_scale: f64, steps: usize) -> Result<(), crate::dem::DemFault> {
+    let r_max = full_radius.iter().cloned().fold(0.0, f64::max);
+    let allowance = 0.5 * w.solver.skin;
+    w.contacts.growth_allowance = allowance;
+    let mut scale_at_rebuild = start_scale;
+    for s in 1..=steps {
+        let scale = start_scale + (1.0 - start_scale) * s as f64 / steps as f64;
+        for (r, &rf) in w.particles.radius.iter_mut().zip(full_radius) {
+            *r = rf * scale;
+        }
+        if (scale - scale_at_rebuild) * r_max > 0.5 * allowance {
+            w.contacts.invalidate();
+            scale_at_rebuild = scale;
+        }
+        w.step()?;
+    }
+    w.contacts.growth_allowance = 0.0;
+    Ok(())
+}
+
+/// Inputs of the preparation.
+pub struct PreparationPlan<'a> {
+    /// Grain diameters, m.
+    pub diameters: &'a [f64],
+    /// Solid density, kg/m³.
+    pub density: f64,
+    /// Density scaling factor and the diameter below which inertia is raised, m.
+    pub scaling: (f64, f64),
+    /// The cell.
+    pub cell: Cell,
+    /// Target void ratio.
+    pub target_void_ratio: f64,
+    /// Accepted |e − target|.
+    pub tolerance: f64,
+    /// Attempts.
+    pub attempts: usize,
+    /// Seating stress, Pa.
+    pub seating_pa: f64,
+    /// True interparticle friction.
+    pub friction: f64,
+    /// Solver parameters of the run (the time step among them).
+    pub solver: SolverParameters,
+    /// Pair parameters with the true friction.
+    pub pair: crate::dem::PairParameters,
+    /// Stage control.
+    pub control: StageControl,
+    /// Growth steps.
+    pub growth_steps: usize,
+    /// Seed.
+    pub seed: u64,
+}
+
+/// Result of the preparation.
+pub struct Prepared {
+    /// The seated sample.
+    pub world: World,
+    /// Preparation friction of the kept attempt.
+    pub friction_used: f64,
+    /// Void ratio of each attempt (friction, e).
+    pub attempts: Vec<(f64, f64)>,
+    /// Steps spent, all attempts.
+    pub steps: u64,
+}
+
+/// Height (m) of the sample of solid volume `vs` (m³) at void ratio `e` in a cell of radius `r` (m).
+pub fn height_at_void_ratio(vs: f64, e: f64, r: f64) -> f64 {
+    vs * (1.0 + e) / (PI * r * r)
+}
+
+/// Prepares a sample. `progress` sees the seating stages (stage number 0).
+pub fn prepare(plan: &PreparationPlan, progress: &mut dyn FnMut(&StageProgress) -> Result<(), String>) -> Result<Prepared, StageError> {
+    const START_SCALE: f64 = 0.8;
+    let radii: Vec<f64> = plan.diameters.iter().map(|d| 0.5 * d).collect();
+    let mut order: Vec<usize> = (0..radii.len()).collect();
+    order.sort_by(|&a, &b| radii[b].total_cmp(&radii[a]));
+    let sorted: Vec<f64> = order.iter().map(|&k| radii[k]).collect();
+    let vs: f64 = sorted.iter().map(|&r| crate::dem::particles::sphere_volume(r)).sum();
+    let h = height_at_void_ratio(vs, plan.target_void_ratio, plan.cell.radius_m);
+    let small: Vec<f64> = sorted.iter().map(|r| r * START_SCALE).collect();
+    let mut rng = crate::math::stream(plan.seed, 0, 0x9ac);
+    let pos = random_placement(&small, plan.cell.radius_m, h, &mut rng)
+        .map_err(StageError::Stopped)?;
+
+    let attempt = |mu: f64, progress: &mut dyn FnMut(&StageProgress) -> Result<(), String>| -> Result<(World, f64, u64), StageError> {
+        let mut p = ParticleSet::default();
+        for (x, &r) in pos.iter().zip(&sorted) {
+            p.push(*x, r, plan.density);
+        }
+        p.apply_density_scaling(plan.scaling.0, 0.5 * plan.scaling.1, plan.density);
+        for (r, &rs) in p.radius.iter_mut().zip(&small) {
+            *r = rs;
+        }
+        let mut pair = plan.pair;
+        pair.friction = mu;
+        let mut solver = plan.solver;
+        let g = solver.gravity;
+        solver.gravity = DVec3::ZERO;
+        let mut w = World::new(p, plan.cell.walls(h), pair, solver);
+        grow_radii(&mut w, &sorted, START_SCALE, plan.growth_steps)?;
+        w.solver.gravity = g;
+        let mut steps = plan.growth_steps as u64;
+        steps += run_stage(&mut w, &plan.cell, vs, 0, plan.seating_pa, &plan.control, progress)? as u64;
+        w.pair_params.friction = plan.friction;
+        // Restoring the friction: springs of sliding contacts stay within the larger cap.
+        steps += run_stage(&mut w, &plan.cell, vs, 0, plan.seating_pa, &plan.control, progress)? as u64;
+        let e = plan.cell.area() * top_height(&w) / vs - 1.0;
+        Ok((w, e, steps))
+    };
+
+    let (mut lo, mut hi) = (0.0, plan.friction);
+    let mut mu = plan.friction;
+    let mut best: Option<(World, f64, f64)> = None;
+    let mut tried = Vec::new();
+    let mut steps = 0;
+    for _ in 0..plan.attempts {
+        let (w, e, s) = attempt(mu, progress)?;
+        steps += s;
+        tried.push((mu, e));
+        let err = (e - plan.target_void_ratio).abs();
+        let better = best.as_ref().is_none_or(|b| err < (b.2 - plan.target_void_ratio).abs());
+        let done = err < plan.tolerance || (mu == plan.friction && e < plan.target_void_ratio);
+        if better {
+            best = Some((w, mu, e));
+        }
+        if done {
+            break;
+        }
+        // Too loose: less friction. Too dense: more.
+        if e > plan.target_void_ratio {
+            hi = mu;
+        } else {
+            lo = mu;
+        }
+        mu = 0.5 * (lo + hi);
+    }
+    let (mut world, friction_used, _) = best.expect("at least one attempt");
+    world.energy = Default::default();
+    Ok(Prepared { world, friction_used, attempts: tried, steps })
+}

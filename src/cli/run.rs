@@ -52,23 +52,38 @@ pub fn run(config: Option<PathBuf>, out: Option<PathBuf>, packing_file: Option<P
     let bar = ProgressBar::new(cfg.loading.stage_targets().len() as u64);
     bar.set_style(ProgressStyle::with_template("{elapsed_precise} [{bar:30}] stage {pos}/{len} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
     let started = Instant::now();
+    // Without a terminal (logs, CI) the bar is hidden: print a line every few checks instead.
+    let plain = !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let b = bar.clone();
+    let mut checks = 0usize;
     let mut seat = move |p: &crate::protocol::oedometer::StageProgress| {
-        b.set_message(format!("preparing: σ_top {:.3} MPa, e {:.4}, unbalanced {:.1e}", p.state.sigma_top_pa / 1e6, p.state.void_ratio, p.state.unbalanced_force_ratio));
+        let msg = format!("preparing: step {}, σ_top {:.4} MPa, e {:.4}, unbalanced {:.1e}", p.steps, p.state.sigma_top_pa / 1e6, p.state.void_ratio, p.state.unbalanced_force_ratio);
+        checks += 1;
+        if plain && checks % 50 == 0 {
+            eprintln!("{msg}");
+        }
+        b.set_message(msg);
         Ok(())
     };
     let mut test = OedometerTest::prepare(&cfg, &grading, pack, &mut seat).map_err(Failure::run)?;
     packing::write_packing_csv(&dir.join("packing_initial.csv"), &test.world.particles.pos, &test.world.particles.radius).map_err(Failure::run)?;
     let b = bar.clone();
+    let mut checks = 0usize;
     output.on_progress = Box::new(move |p| {
         b.set_position(p.stage as u64);
-        b.set_message(format!(
-            "target {:.3} MPa: σ_top {:.3} MPa, e {:.4}, unbalanced {:.1e}",
+        let msg = format!(
+            "target {:.3} MPa: step {}, σ_top {:.4} MPa, e {:.4}, unbalanced {:.1e}",
             p.target_pa / 1e6,
+            p.steps,
             p.state.sigma_top_pa / 1e6,
             p.state.void_ratio,
             p.state.unbalanced_force_ratio
-        ));
+        );
+        checks += 1;
+        if plain && checks % 50 == 0 {
+            eprintln!("stage {}: {msg}", p.stage);
+        }
+        b.set_message(msg);
     });
     let steps_before = test.world.step;
     let result = test.run(&mut output);

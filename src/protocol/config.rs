@@ -281,7 +281,7 @@ impl Default for SolverConfig {
             equilibrium_tolerance: 1e-3,
             stress_tolerance: 0.01,
             max_inertial_number: 1e-3,
-            servo_gain: 0.5,
+            servo_gain: 0.01,
             check_interval: 100,
             max_steps_per_stage: 400_000,
             skin_fraction: 0.1,

@@ -226,7 +226,7 @@ impl OedometerTest {
                     solver,
                     pair,
                     control: control_for(h, d50_of_spheres(&diameters)),
-                    growth_steps: 4000,
+                    growth_steps: 10_000,
                     seed: c.solver.seed,
                 };
                 let prep = preparation::prepare(&plan, progress)?;

@@ -104,12 +104,13 @@ pub fn measure(w: &World, cell: &Cell, solid_volume: f64) -> SampleState {
 }
 
 /// The servo on the top platen: `v = g (σ_target − σ_top)`, with `g` from the current platen
-/// contact stiffness (as PFC's servo), clamped to `max_speed`.
+/// contact stiffness (as PFC's servo), clamped to a speed limit that keeps the inertial number
+/// at its maximum for the larger of the target and the current stress.
 #[derive(Clone, Copy, Debug)]
 pub struct Servo {
     /// Fraction of the stiffness-based gain, (0, 1].
     pub gain: f64,
-    /// Speed limit, m/s.
+    /// Speed limit at the stage's target stress, m/s.
     pub max_speed: f64,
 }
 
@@ -117,8 +118,10 @@ impl Servo {
     /// Platen velocity along z (negative = compressing), m/s.
     pub fn velocity(&self, target_pa: f64, sigma_top_pa: f64, stiffness_n_m: f64, area: f64, dt: f64) -> f64 {
         let err = target_pa - sigma_top_pa;
-        let v = if stiffness_n_m > 0.0 { self.gain * err * area / (stiffness_n_m * dt) } else { self.max_speed * err.signum() };
-        -v.clamp(-self.max_speed, self.max_speed)
+        // I ∝ ε̇ / √σ: above the target the sample may relax faster at the same inertial number.
+        let limit = self.max_speed * (sigma_top_pa / target_pa).max(1.0).sqrt();
+        let v = if stiffness_n_m > 0.0 { self.gain * err * area / (stiffness_n_m * dt) } else { limit * err.signum() };
+        -v.clamp(-limit, limit)
     }
 }
 

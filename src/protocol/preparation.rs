@@ -12,7 +12,7 @@
 //! gives the loosest this protocol makes. The friction is bisected on [0, μ] until
 //! `|e − e_target| < tolerance` or the attempts run out (the closest attempt is kept).
 
-use super::oedometer::{Cell, StageControl, StageError, StageProgress, run_stage, top_height};
+use super::oedometer::{Cell, StageControl, StageError, StageProgress, TOP, run_stage, top_height};
 use crate::dem::{ParticleSet, SolverParameters, World};
 use crate::math::DVec3;
 use rand::{Rng, RngExt};
@@ -67,8 +67,14 @@ pub fn random_placement<R: Rng + ?Sized>(radii: &[f64], cell_r: f64, height: f64
 
 /// Grows every radius from `start_scale` to 1 over `steps` time steps (masses are those of the
 /// full size throughout), rebuilding the contact list whenever the growth could use up the
-/// part of the skin reserved for it.
-pub fn grow_radii(w: &mut World, full_radius: &[f64], start_scale: f64, steps: usize) -> Result<(), crate::dem::DemFault> {
+/// part of the skin reserved for it. `before_step` runs before every step (the servo).
+pub fn grow_radii(
+    w: &mut World,
+    full_radius: &[f64],
+    start_scale: f64,
+    steps: usize,
+    before_step: &mut dyn FnMut(&mut World),
+) -> Result<(), crate::dem::DemFault> {
     let r_max = full_radius.iter().cloned().fold(0.0, f64::max);
     let allowance = 0.5 * w.solver.skin;
     w.contacts.growth_allowance = allowance;
@@ -82,6 +88,7 @@ pub fn grow_radii(w: &mut World, full_radius: &[f64], start_scale: f64, steps: u
             w.contacts.invalidate();
             scale_at_rebuild = scale;
         }
+        before_step(w);
         w.step()?;
     }
     w.contacts.growth_allowance = 0.0;
@@ -140,6 +147,7 @@ pub fn height_at_void_ratio(vs: f64, e: f64, r: f64) -> f64 {
 /// Prepares a sample. `progress` sees the seating stages (stage number 0).
 pub fn prepare(plan: &PreparationPlan, progress: &mut dyn FnMut(&StageProgress) -> Result<(), String>) -> Result<Prepared, StageError> {
     const START_SCALE: f64 = 0.8;
+    const PREPARATION_SPEEDUP: f64 = 10.0;
     let radii: Vec<f64> = plan.diameters.iter().map(|d| 0.5 * d).collect();
     let mut order: Vec<usize> = (0..radii.len()).collect();
     order.sort_by(|&a, &b| radii[b].total_cmp(&radii[a]));
@@ -165,9 +173,30 @@ pub fn prepare(plan: &PreparationPlan, progress: &mut dyn FnMut(&StageProgress) 
         let mut solver = plan.solver;
         let g = solver.gravity;
         solver.gravity = DVec3::ZERO;
-        let mut w = World::new(p, plan.cell.walls(h), pair, solver);
-        grow_radii(&mut w, &sorted, START_SCALE, plan.growth_steps)?;
+        // Frictionless walls while growing: wall friction would spin the grains up.
+        let mut walls = plan.cell.walls(h);
+        for wall in &mut walls {
+            wall.params.friction = 0.0;
+        }
+        let mut w = World::new(p, walls, pair, solver);
+        // The platen follows the growth under the seating stress, so no attempt is ever
+        // compressed far beyond it; preparation is not a measurement, so it may go faster.
+        let mut servo = plan.control.servo;
+        servo.max_speed *= PREPARATION_SPEEDUP;
+        let area = plan.cell.area();
+        grow_radii(&mut w, &sorted, START_SCALE, plan.growth_steps, &mut |w: &mut World| {
+            let sigma_top = -w.last.wall_force[TOP].z / area;
+            let vz = servo.velocity(plan.seating_pa, sigma_top, w.last.wall_stiffness[TOP], area, w.solver.dt);
+            w.walls[TOP].velocity = DVec3::new(0.0, 0.0, vz);
+        })?;
         w.solver.gravity = g;
+        // The growth is fast and not a measurement: its kinetic energy (spin above all, which
+        // frictionless grains could not lose again) is removed before seating.
+        w.particles.vel.iter_mut().for_each(|v| *v = DVec3::ZERO);
+        w.particles.omega.iter_mut().for_each(|v| *v = DVec3::ZERO);
+        for (wall, real) in w.walls.iter_mut().zip(plan.cell.walls(0.0)) {
+            wall.params = real.params;
+        }
         let mut steps = plan.growth_steps as u64;
         steps += run_stage(&mut w, &plan.cell, vs, 0, plan.seating_pa, &plan.control, progress)? as u64;
         w.pair_params.friction = plan.friction;
@@ -177,22 +206,33 @@ pub fn prepare(plan: &PreparationPlan, progress: &mut dyn FnMut(&StageProgress) 
         Ok((w, e, steps))
     };
 
+    // Frictionless first: the densest this protocol makes, and the quickest to settle. Then
+    // bisection on [0, μ]. An attempt that cannot settle (a loose packing that keeps
+    // collapsing) counts as too loose.
     let (mut lo, mut hi) = (0.0, plan.friction);
-    let mut mu = plan.friction;
+    let mut mu = 0.0;
     let mut best: Option<(World, f64, f64)> = None;
     let mut tried = Vec::new();
     let mut steps = 0;
     for _ in 0..plan.attempts {
-        let (w, e, s) = attempt(mu, progress)?;
-        steps += s;
+        let e = match attempt(mu, progress) {
+            Ok((w, e, s)) => {
+                steps += s;
+                let err = (e - plan.target_void_ratio).abs();
+                if best.as_ref().is_none_or(|b| err < (b.2 - plan.target_void_ratio).abs()) {
+                    best = Some((w, mu, e));
+                }
+                e
+            }
+            Err(StageError::NotConverged { steps: s, .. }) => {
+                steps += s as u64;
+                f64::INFINITY
+            }
+            Err(other) => return Err(other),
+        };
         tried.push((mu, e));
         let err = (e - plan.target_void_ratio).abs();
-        let better = best.as_ref().is_none_or(|b| err < (b.2 - plan.target_void_ratio).abs());
-        let done = err < plan.tolerance || (mu == plan.friction && e < plan.target_void_ratio);
-        if better {
-            best = Some((w, mu, e));
-        }
-        if done {
+        if err < plan.tolerance || (mu == 0.0 && e > plan.target_void_ratio) {
             break;
         }
         // Too loose: less friction. Too dense: more.
@@ -203,7 +243,12 @@ pub fn prepare(plan: &PreparationPlan, progress: &mut dyn FnMut(&StageProgress) 
         }
         mu = 0.5 * (lo + hi);
     }
-    let (mut world, friction_used, _) = best.expect("at least one attempt");
+    let Some((mut world, friction_used, _)) = best else {
+        return Err(StageError::Stopped(format!(
+            "no preparation attempt settled at the seating stress (tried friction {:?}); raise solver.max_steps_per_stage",
+            tried.iter().map(|t| t.0).collect::<Vec<_>>()
+        )));
+    };
     world.energy = Default::default();
     Ok(Prepared { world, friction_used, attempts: tried, steps })
 }

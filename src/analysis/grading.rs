@@ -15,32 +15,58 @@ impl GradingCurve {
     /// Checks and builds a curve. Leading zeros and trailing hundreds are allowed.
     pub fn new(sieve_m: Vec<f64>, percent_passing: Vec<f64>) -> Result<Self, String> {
         if sieve_m.len() != percent_passing.len() || sieve_m.len() < 2 {
-            return Err(format!("{} sieves and {} percentages: need the same number, at least 2", sieve_m.len(), percent_passing.len()));
+            return Err(format!(
+                "{} sieves and {} percentages: need the same number, at least 2",
+                sieve_m.len(),
+                percent_passing.len()
+            ));
         }
         for k in 0..sieve_m.len() {
             if !(sieve_m[k] > 0.0 && sieve_m[k].is_finite()) {
                 return Err(format!("sieve {k} is {}: sizes must be > 0", sieve_m[k]));
             }
             if !(0.0..=100.0).contains(&percent_passing[k]) {
-                return Err(format!("percent passing {k} is {}: must be in 0..100", percent_passing[k]));
+                return Err(format!(
+                    "percent passing {k} is {}: must be in 0..100",
+                    percent_passing[k]
+                ));
             }
             if k > 0 && sieve_m[k] <= sieve_m[k - 1] {
-                return Err(format!("sieve {k} ({}) is not larger than sieve {} ({})", sieve_m[k], k - 1, sieve_m[k - 1]));
+                return Err(format!(
+                    "sieve {k} ({}) is not larger than sieve {} ({})",
+                    sieve_m[k],
+                    k - 1,
+                    sieve_m[k - 1]
+                ));
             }
             if k > 0 && percent_passing[k] < percent_passing[k - 1] {
-                return Err(format!("percent passing falls from {} to {} at sieve {k}", percent_passing[k - 1], percent_passing[k]));
+                return Err(format!(
+                    "percent passing falls from {} to {} at sieve {k}",
+                    percent_passing[k - 1],
+                    percent_passing[k]
+                ));
             }
         }
         if percent_passing[0] > 0.0 || *percent_passing.last().unwrap_or(&0.0) < 100.0 {
             return Err("the curve must start at 0 % and end at 100 % passing".into());
         }
-        Ok(GradingCurve { sieve_m, percent_passing })
+        Ok(GradingCurve {
+            sieve_m,
+            percent_passing,
+        })
     }
 
     /// A uniform-by-mass grading between `d_min` and `d_max` (m); a single size when equal.
     pub fn uniform(d_min: f64, d_max: f64) -> Self {
-        let hi = if d_max > d_min { d_max } else { d_min * (1.0 + 1e-9) };
-        GradingCurve { sieve_m: vec![d_min, hi], percent_passing: vec![0.0, 100.0] }
+        let hi = if d_max > d_min {
+            d_max
+        } else {
+            d_min * (1.0 + 1e-9)
+        };
+        GradingCurve {
+            sieve_m: vec![d_min, hi],
+            percent_passing: vec![0.0, 100.0],
+        }
     }
 
     /// Percent passing at size `d` (m).
@@ -62,7 +88,11 @@ impl GradingCurve {
         let pp = &self.percent_passing;
         let k = pp.partition_point(|&x| x < p).clamp(1, pp.len() - 1);
         let (p0, p1) = (pp[k - 1], pp[k]);
-        let t = if p1 > p0 { ((p - p0) / (p1 - p0)).clamp(0.0, 1.0) } else { 0.0 };
+        let t = if p1 > p0 {
+            ((p - p0) / (p1 - p0)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         (self.sieve_m[k - 1].ln() + t * (self.sieve_m[k] / self.sieve_m[k - 1]).ln()).exp()
     }
 
@@ -72,8 +102,13 @@ impl GradingCurve {
     pub fn sample_diameters<R: Rng + ?Sized>(&self, n: usize, rng: &mut R) -> Vec<f64> {
         // Fine log grid: number weight of each cell = mass fraction / d_mid³.
         const CELLS: usize = 400;
-        let (lo, hi) = (self.sieve_m[0].ln(), self.sieve_m[self.sieve_m.len() - 1].ln());
-        let edges: Vec<f64> = (0..=CELLS).map(|k| (lo + (hi - lo) * k as f64 / CELLS as f64).exp()).collect();
+        let (lo, hi) = (
+            self.sieve_m[0].ln(),
+            self.sieve_m[self.sieve_m.len() - 1].ln(),
+        );
+        let edges: Vec<f64> = (0..=CELLS)
+            .map(|k| (lo + (hi - lo) * k as f64 / CELLS as f64).exp())
+            .collect();
         let mut cdf = vec![0.0; CELLS + 1];
         for k in 0..CELLS {
             let dm = (edges[k] * edges[k + 1]).sqrt();
@@ -103,7 +138,10 @@ pub fn passing_of_spheres(diameters: &[f64], sieves: &[f64]) -> Vec<f64> {
     for k in 0..d.len() {
         cum[k + 1] = cum[k] + m[k];
     }
-    sieves.iter().map(|&s| 100.0 * cum[d.partition_point(|&x| x < s)] / total.max(f64::MIN_POSITIVE)).collect()
+    sieves
+        .iter()
+        .map(|&s| 100.0 * cum[d.partition_point(|&x| x < s)] / total.max(f64::MIN_POSITIVE))
+        .collect()
 }
 
 /// Mass-median diameter of a set of spheres, m.

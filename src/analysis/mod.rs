@@ -1,4 +1,5 @@
 //! Pure functions on simulation results: gradings, sample and particle stresses.
 
 pub mod grading;
+pub mod packing;
 pub mod stress;

@@ -25,7 +25,11 @@ pub fn particle_stresses(w: &World) -> (Vec<Sym3>, Vec<u32>) {
                 }
                 let (a, b) = (c.i[pair] as usize, c.j[pair] as usize);
                 let (_, _, ca, cb) = pair_geometry(p.pos[a], p.radius[a], p.pos[b], p.radius[b]);
-                let (branch, f) = if is_j { (cb, -c.force[pair]) } else { (ca, c.force[pair]) };
+                let (branch, f) = if is_j {
+                    (cb, -c.force[pair])
+                } else {
+                    (ca, c.force[pair])
+                };
                 s += Sym3::sym_outer(branch, f);
                 n += 1;
             }

@@ -69,17 +69,25 @@ pub struct Failure {
 impl Failure {
     /// Bad config or arguments: exit status 2.
     pub fn usage(error: impl Into<anyhow::Error>) -> Self {
-        Failure { code: 2, error: error.into() }
+        Failure {
+            code: 2,
+            error: error.into(),
+        }
     }
     /// Failure during a run: exit status 1.
     pub fn run(error: impl Into<anyhow::Error>) -> Self {
-        Failure { code: 1, error: error.into() }
+        Failure {
+            code: 1,
+            error: error.into(),
+        }
     }
 }
 
 /// Sets the global thread pool (0 = all cores); returns the thread count.
 pub fn init_threads(n: usize) -> Result<usize, Failure> {
-    let _ = rayon::ThreadPoolBuilder::new().num_threads(n).build_global();
+    let _ = rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build_global();
     Ok(rayon::current_num_threads())
 }
 
@@ -94,13 +102,25 @@ pub fn main() -> i32 {
         }
     };
     let res = match cli.command {
-        Command::Run { config, out, packing, threads, seed } => run::run(config, out, packing, threads, seed),
+        Command::Run {
+            config,
+            out,
+            packing,
+            threads,
+            seed,
+        } => run::run(config, out, packing, threads, seed),
         Command::Example => {
             print!("{}", crate::protocol::config::EXAMPLE_CONFIG);
             Ok(())
         }
         Command::Check { config } => run::check(&config),
-        Command::Bench { threads, steps, warmup, tiles, json } => run::bench(threads, steps, warmup, tiles, json),
+        Command::Bench {
+            threads,
+            steps,
+            warmup,
+            tiles,
+            json,
+        } => run::bench(threads, steps, warmup, tiles, json),
     };
     match res {
         Ok(()) => 0,

@@ -30,7 +30,13 @@ fn default_out_dir() -> PathBuf {
 }
 
 /// `grainbreak run`.
-pub fn run(config: Option<PathBuf>, out: Option<PathBuf>, packing_file: Option<PathBuf>, threads: Option<usize>, seed: Option<u64>) -> Result<(), Failure> {
+pub fn run(
+    config: Option<PathBuf>,
+    out: Option<PathBuf>,
+    packing_file: Option<PathBuf>,
+    threads: Option<usize>,
+    seed: Option<u64>,
+) -> Result<(), Failure> {
     let mut cfg = load_config(config.as_deref())?;
     if let Some(t) = threads {
         cfg.solver.threads = t;
@@ -47,17 +53,27 @@ pub fn run(config: Option<PathBuf>, out: Option<PathBuf>, packing_file: Option<P
     let n_threads = init_threads(cfg.solver.threads)?;
     let dir = out.unwrap_or_else(default_out_dir);
     let mut output = RunOutput::create(&dir, cfg.output.vtk).map_err(Failure::run)?;
-    crate::io::atomic::write_bytes_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes()).map_err(Failure::run)?;
+    crate::io::atomic::write_bytes_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())
+        .map_err(Failure::run)?;
 
     let bar = ProgressBar::new(cfg.loading.stage_targets().len() as u64);
-    bar.set_style(ProgressStyle::with_template("{elapsed_precise} [{bar:30}] stage {pos}/{len} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] stage {pos}/{len} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
     let started = Instant::now();
     // Without a terminal (logs, CI) the bar is hidden: print a line every few checks instead.
     let plain = !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let b = bar.clone();
     let mut checks = 0usize;
     let mut seat = move |p: &crate::protocol::oedometer::StageProgress| {
-        let msg = format!("preparing: step {}, σ_top {:.4} MPa, e {:.4}, unbalanced {:.1e}", p.steps, p.state.sigma_top_pa / 1e6, p.state.void_ratio, p.state.unbalanced_force_ratio);
+        let msg = format!(
+            "preparing: step {}, σ_top {:.4} MPa, e {:.4}, unbalanced {:.1e}",
+            p.steps,
+            p.state.sigma_top_pa / 1e6,
+            p.state.void_ratio,
+            p.state.unbalanced_force_ratio
+        );
         checks += 1;
         if plain && checks % 50 == 0 {
             eprintln!("{msg}");
@@ -66,7 +82,12 @@ pub fn run(config: Option<PathBuf>, out: Option<PathBuf>, packing_file: Option<P
         Ok(())
     };
     let mut test = OedometerTest::prepare(&cfg, &grading, pack, &mut seat).map_err(Failure::run)?;
-    packing::write_packing_csv(&dir.join("packing_initial.csv"), &test.world.particles.pos, &test.world.particles.radius).map_err(Failure::run)?;
+    packing::write_packing_csv(
+        &dir.join("packing_initial.csv"),
+        &test.world.particles.pos,
+        &test.world.particles.radius,
+    )
+    .map_err(Failure::run)?;
     let b = bar.clone();
     let mut checks = 0usize;
     output.on_progress = Box::new(move |p| {
@@ -90,26 +111,59 @@ pub fn run(config: Option<PathBuf>, out: Option<PathBuf>, packing_file: Option<P
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
     // Whatever happened, leave the final packing, the plots and the summary of what was done.
-    packing::write_packing_csv(&dir.join("packing_final.csv"), &test.world.particles.pos, &test.world.particles.radius).map_err(Failure::run)?;
+    packing::write_packing_csv(
+        &dir.join("packing_final.csv"),
+        &test.world.particles.pos,
+        &test.world.particles.radius,
+    )
+    .map_err(Failure::run)?;
     if cfg.output.plots && !output.records().is_empty() {
         output.write_plots().map_err(Failure::run)?;
     }
-    let summary = summary_json(&test, &output, n_threads, wall, test.world.step - steps_before, result.as_ref().err());
-    crate::io::atomic::write_bytes_atomic(&dir.join("summary.json"), serde_json::to_string_pretty(&summary).unwrap_or_default().as_bytes()).map_err(Failure::run)?;
-    result.map_err(|e| Failure::run(e.context(format!("the run stopped; files up to the last recorded state are in {}", dir.display()))))?;
+    let summary = summary_json(
+        &test,
+        &output,
+        n_threads,
+        wall,
+        test.world.step - steps_before,
+        result.as_ref().err(),
+    );
+    crate::io::atomic::write_bytes_atomic(
+        &dir.join("summary.json"),
+        serde_json::to_string_pretty(&summary)
+            .unwrap_or_default()
+            .as_bytes(),
+    )
+    .map_err(Failure::run)?;
+    result.map_err(|e| {
+        Failure::run(e.context(format!(
+            "the run stopped; files up to the last recorded state are in {}",
+            dir.display()
+        )))
+    })?;
     let last = output.records().last();
     println!(
         "done in {:.1} s: {} states recorded, e {:.4} -> {:.4}, results in {}",
         wall,
         output.records().len(),
-        output.records().first().map_or(f64::NAN, |r| r.state.void_ratio),
+        output
+            .records()
+            .first()
+            .map_or(f64::NAN, |r| r.state.void_ratio),
         last.map_or(f64::NAN, |r| r.state.void_ratio),
         dir.display()
     );
     Ok(())
 }
 
-fn summary_json(t: &OedometerTest, out: &RunOutput, threads: usize, wall: f64, run_steps: u64, error: Option<&anyhow::Error>) -> serde_json::Value {
+fn summary_json(
+    t: &OedometerTest,
+    out: &RunOutput,
+    threads: usize,
+    wall: f64,
+    run_steps: u64,
+    error: Option<&anyhow::Error>,
+) -> serde_json::Value {
     let recs = out.records();
     let w = &t.world;
     let c = &t.config;
@@ -176,18 +230,40 @@ pub fn check(path: &Path) -> Result<(), Failure> {
     println!("# d50 of the grading: {:.4e} m", grading.size_at(50.0));
     println!("# cell diameter: {:.4e} m", 2.0 * r_cell);
     println!("# time step: {dt:.4e} s");
-    println!("# stages (Pa): {}", targets.iter().map(|t| format!("{t:.3e}")).collect::<Vec<_>>().join(", "));
-    println!("# estimated cost: about {:.1e} steps, {:.1e} particle-steps (at 3e6 particle-steps/s: {:.0} s)", steps, steps * n, steps * n / 3e6);
+    println!(
+        "# stages (Pa): {}",
+        targets
+            .iter()
+            .map(|t| format!("{t:.3e}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    println!(
+        "# estimated cost: about {:.1e} steps, {:.1e} particle-steps (at 3e6 particle-steps/s: {:.0} s)",
+        steps,
+        steps * n,
+        steps * n / 3e6
+    );
     Ok(())
 }
 
 /// `grainbreak bench`.
-pub fn bench(threads: usize, steps: usize, warmup: usize, tiles: usize, json: bool) -> Result<(), Failure> {
+pub fn bench(
+    threads: usize,
+    steps: usize,
+    warmup: usize,
+    tiles: usize,
+    json: bool,
+) -> Result<(), Failure> {
     if tiles == 0 || tiles > 20 {
-        return Err(Failure::usage(anyhow::anyhow!("--tiles = {tiles}: an integer from 1 to 20")));
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--tiles = {tiles}: an integer from 1 to 20"
+        )));
     }
     if steps == 0 {
-        return Err(Failure::usage(anyhow::anyhow!("--steps = 0: an integer >= 1")));
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--steps = 0: an integer >= 1"
+        )));
     }
     let n = init_threads(threads)?;
     let rows = packing::parse_packing_text(bench::PEER_PACKING_CSV);
@@ -198,7 +274,14 @@ pub fn bench(threads: usize, steps: usize, warmup: usize, tiles: usize, json: bo
     } else {
         println!(
             "{} particles, {} steps on {} threads: {:.3} s, {:.3e} particle-steps/s, {:.3} contacts/particle, platen force {:.2} N, {} rebuilds",
-            r.particles, r.steps, r.threads, r.wall_seconds, r.particle_steps_per_second, r.contacts_per_particle, r.platen_force_n, r.rebuilds
+            r.particles,
+            r.steps,
+            r.threads,
+            r.wall_seconds,
+            r.particle_steps_per_second,
+            r.contacts_per_particle,
+            r.platen_force_n,
+            r.rebuilds
         );
         println!(
             "stages (s): integrate {:.3}, neighbours {:.3}, pair forces {:.3}, walls+gather {:.3}",

@@ -82,13 +82,21 @@ pub fn damping_beta(restitution: f64) -> f64 {
 /// Effective radius `R* = r₁r₂/(r₁+r₂)`, m. A wall is `r₂ = ∞`: pass `f64::INFINITY`.
 #[inline]
 pub fn effective_radius(r1: f64, r2: f64) -> f64 {
-    if r2.is_infinite() { r1 } else { r1 * r2 / (r1 + r2) }
+    if r2.is_infinite() {
+        r1
+    } else {
+        r1 * r2 / (r1 + r2)
+    }
 }
 
 /// Effective mass `m* = m₁m₂/(m₁+m₂)`, kg. A wall is `m₂ = ∞`.
 #[inline]
 pub fn effective_mass(m1: f64, m2: f64) -> f64 {
-    if m2.is_infinite() { m1 } else { m1 * m2 / (m1 + m2) }
+    if m2.is_infinite() {
+        m1
+    } else {
+        m1 * m2 / (m1 + m2)
+    }
 }
 
 /// Rayleigh critical time step of a sphere of radius `r` (m), density `rho` (kg/m³):
@@ -104,7 +112,10 @@ mod tests {
 
     #[test]
     fn mixing_of_identical_materials() {
-        let m = Material { youngs_modulus_pa: 1e8, poisson_ratio: 0.25 };
+        let m = Material {
+            youngs_modulus_pa: 1e8,
+            poisson_ratio: 0.25,
+        };
         let p = PairParameters::new(ContactModel::HertzMindlin, &m, &m, 0.5, 0.5, 0.0);
         assert!((p.e_star - 1e8 / (2.0 * (1.0 - 0.0625))).abs() < 1e-6);
         assert!((p.g_star - 1e8 / (4.0 * 1.75 * 1.25)).abs() < 1e-6);
@@ -115,7 +126,10 @@ mod tests {
     #[test]
     fn rayleigh_matches_peer_readme() {
         // ../shared/peers/README.md: E = 70 GPa, ν = 0.25, 0.9 mm grain → 4.7e-7 s.
-        let m = Material { youngs_modulus_pa: 70e9, poisson_ratio: 0.25 };
+        let m = Material {
+            youngs_modulus_pa: 70e9,
+            poisson_ratio: 0.25,
+        };
         let dt = rayleigh_time_step(0.45e-3, 2650.0, &m);
         assert!((dt - 4.7e-7).abs() < 0.05e-7, "{dt}");
     }

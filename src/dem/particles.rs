@@ -105,7 +105,9 @@ impl ParticleSet {
     pub fn radius_range(&self) -> (f64, f64) {
         self.radius
             .iter()
-            .fold((f64::INFINITY, 0.0f64), |(lo, hi), &r| (lo.min(r), hi.max(r)))
+            .fold((f64::INFINITY, 0.0f64), |(lo, hi), &r| {
+                (lo.min(r), hi.max(r))
+            })
     }
 }
 

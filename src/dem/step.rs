@@ -44,6 +44,8 @@ pub struct EnergyLedger {
     pub local_damping_j: f64,
     /// Energy added (positive) by particle replacements, J.
     pub replacement_j: f64,
+    /// Work of the tangential stiffness change (the Mindlin spring's non-conservative part), J.
+    pub stiffening_j: f64,
 }
 
 /// Measurements of the last step.
@@ -82,7 +84,9 @@ pub struct StageTimers {
 #[derive(Debug, thiserror::Error)]
 pub enum DemFault {
     /// A force or position became NaN or infinite.
-    #[error("non-finite force or position on particle id {id} at step {step}: the time step is probably too large")]
+    #[error(
+        "non-finite force or position on particle id {id} at step {step}: the time step is probably too large"
+    )]
     NonFinite {
         /// Particle id.
         id: ParticleHandle,
@@ -100,6 +104,7 @@ struct ChunkSums {
     wall_elastic: f64,
     wall_friction: f64,
     wall_viscous: f64,
+    wall_stiffening: f64,
     wall_force_sum: f64,
     local_damping: f64,
     gravity_power: f64,
@@ -200,7 +205,8 @@ impl World {
         kick(&mut self.particles, &self.force, &self.torque, dt);
         // Boundary work, trapezoidal in the wall force.
         for (k, w) in self.walls.iter().enumerate() {
-            self.energy.boundary_work_j += 0.5 * (old_wall_force[k] + self.last.wall_force[k]).dot(w.velocity) * dt;
+            self.energy.boundary_work_j +=
+                0.5 * (old_wall_force[k] + self.last.wall_force[k]).dot(w.velocity) * dt;
         }
         self.step += 1;
         self.time += dt;
@@ -221,15 +227,19 @@ impl World {
     }
 
     fn compute_pair_forces(&mut self, dt: f64) {
-        self.last.pairs = self.contacts.compute_forces(&self.particles, &self.pair_params, dt);
+        self.last.pairs = self
+            .contacts
+            .compute_forces(&self.particles, &self.pair_params, dt);
         self.energy.friction_j += self.last.pairs.friction_j;
         self.energy.viscous_j += self.last.pairs.viscous_j;
+        self.energy.stiffening_j += self.last.pairs.stiffening_j;
     }
 
     fn gather_forces(&mut self, dt: f64) -> Result<(), DemFault> {
         let n = self.particles.len();
         let nw = self.walls.len();
-        self.chunk_sums.resize(n.div_ceil(PARTICLE_CHUNK), ChunkSums::default());
+        self.chunk_sums
+            .resize(n.div_ceil(PARTICLE_CHUNK), ChunkSums::default());
         let (p, walls, contacts) = (&self.particles, &self.walls, &self.contacts);
         let (g, alpha) = (self.solver.gravity, self.solver.local_damping);
         let wchunk = PARTICLE_CHUNK * nw.max(1);
@@ -238,14 +248,21 @@ impl World {
         } else {
             Vec::new()
         };
-        let mut wforce_chunks: Vec<&mut [DVec3]> =
-            if nw > 0 { self.wall_force.chunks_mut(wchunk).collect() } else { Vec::new() };
+        let mut wforce_chunks: Vec<&mut [DVec3]> = if nw > 0 {
+            self.wall_force.chunks_mut(wchunk).collect()
+        } else {
+            Vec::new()
+        };
         whist_chunks.resize_with(self.chunk_sums.len(), || &mut []);
         wforce_chunks.resize_with(self.chunk_sums.len(), || &mut []);
         self.force
             .par_chunks_mut(PARTICLE_CHUNK)
             .zip(self.torque.par_chunks_mut(PARTICLE_CHUNK))
-            .zip(whist_chunks.into_par_iter().zip(wforce_chunks.into_par_iter()))
+            .zip(
+                whist_chunks
+                    .into_par_iter()
+                    .zip(wforce_chunks.into_par_iter()),
+            )
             .zip(self.chunk_sums.par_iter_mut())
             .enumerate()
             .for_each(|(c, (((force, torque), (whist, wforce)), sums))| {
@@ -253,7 +270,13 @@ impl World {
                 for k in 0..force.len() {
                     let i = c * PARTICLE_CHUNK + k;
                     let (mut f, mut t) = contacts.gather(i);
-                    let (x, r, v, om, mi) = (p.pos[i], p.radius[i], p.vel[i], p.omega[i], p.inertial_mass[i]);
+                    let (x, r, v, om, mi) = (
+                        p.pos[i],
+                        p.radius[i],
+                        p.vel[i],
+                        p.omega[i],
+                        p.inertial_mass[i],
+                    );
                     for (wi, w) in walls.iter().enumerate() {
                         let h = &mut whist[k * nw + wi];
                         match wall_force(w, x, r, v, om, mi, h, dt) {
@@ -268,6 +291,7 @@ impl World {
                                 s.wall_elastic += cf.elastic_energy;
                                 s.wall_friction += cf.friction_dissipation;
                                 s.wall_viscous += cf.viscous_dissipation;
+                                s.wall_stiffening += cf.stiffening_work;
                                 s.wall_force_sum += cf.force.length();
                             }
                             None => wforce[k * nw + wi] = DVec3::ZERO,
@@ -298,6 +322,7 @@ impl World {
             tot.wall_elastic += s.wall_elastic;
             tot.wall_friction += s.wall_friction;
             tot.wall_viscous += s.wall_viscous;
+            tot.wall_stiffening += s.wall_stiffening;
             tot.wall_force_sum += s.wall_force_sum;
             tot.local_damping += s.local_damping;
             tot.gravity_power += s.gravity_power;
@@ -306,10 +331,12 @@ impl World {
         }
         self.energy.friction_j += tot.wall_friction;
         self.energy.viscous_j += tot.wall_viscous;
+        self.energy.stiffening_j += tot.wall_stiffening;
         self.energy.local_damping_j += tot.local_damping * dt;
         self.energy.gravity_work_j += tot.gravity_power * dt;
         let n_contacts = self.last.pairs.touching + tot.wall_contacts.iter().sum::<usize>();
-        let mean_contact = (self.last.pairs.force_sum_n + tot.wall_force_sum) / n_contacts.max(1) as f64;
+        let mean_contact =
+            (self.last.pairs.force_sum_n + tot.wall_force_sum) / n_contacts.max(1) as f64;
         self.last.wall_force = tot.wall_force;
         self.last.wall_stiffness = tot.wall_stiffness;
         self.last.wall_contacts = tot.wall_contacts;
@@ -321,7 +348,10 @@ impl World {
             f64::INFINITY
         };
         match tot.bad {
-            Some(i) => Err(DemFault::NonFinite { id: self.particles.id[i], step: self.step }),
+            Some(i) => Err(DemFault::NonFinite {
+                id: self.particles.id[i],
+                step: self.step,
+            }),
             None => Ok(()),
         }
     }
@@ -334,7 +364,10 @@ impl World {
             .par_chunks(PARTICLE_CHUNK)
             .map(|idx| {
                 idx.iter()
-                    .map(|&i| 0.5 * p.inertial_mass[i] * p.vel[i].length_squared() + 0.5 * p.inertia[i] * p.omega[i].length_squared())
+                    .map(|&i| {
+                        0.5 * p.inertial_mass[i] * p.vel[i].length_squared()
+                            + 0.5 * p.inertia[i] * p.omega[i].length_squared()
+                    })
                     .sum::<f64>()
             })
             .collect();
@@ -349,8 +382,12 @@ impl World {
     /// Energy balance residual: external work − (stored + dissipated), J.
     pub fn energy_residual(&self) -> f64 {
         let e = &self.energy;
-        e.boundary_work_j + e.gravity_work_j + e.replacement_j
-            - (self.elastic_energy() + self.kinetic_energy() + e.friction_j + e.viscous_j + e.local_damping_j)
+        e.boundary_work_j + e.gravity_work_j + e.replacement_j + e.stiffening_j
+            - (self.elastic_energy()
+                + self.kinetic_energy()
+                + e.friction_j
+                + e.viscous_j
+                + e.local_damping_j)
     }
 
     /// Removes the particles with `keep[i] == false` and appends `added` (already sized and

@@ -46,7 +46,10 @@ impl Wall {
         if let WallShape::Plane { point, .. } = &mut self.shape {
             *point += self.velocity * dt;
         }
-        if let WallShape::CylinderInside { center_x, center_y, .. } = &mut self.shape {
+        if let WallShape::CylinderInside {
+            center_x, center_y, ..
+        } = &mut self.shape
+        {
             *center_x += self.velocity.x * dt;
             *center_y += self.velocity.y * dt;
         }
@@ -57,7 +60,11 @@ impl Wall {
     pub fn normal_and_distance(&self, x: DVec3) -> (DVec3, f64) {
         match self.shape {
             WallShape::Plane { point, normal } => (normal, (x - point).dot(normal)),
-            WallShape::CylinderInside { center_x, center_y, radius } => {
+            WallShape::CylinderInside {
+                center_x,
+                center_y,
+                radius,
+            } => {
                 let rho = DVec3::new(x.x - center_x, x.y - center_y, 0.0);
                 let l = rho.length();
                 let n = if l > 0.0 { -rho / l } else { DVec3::X };

@@ -7,14 +7,16 @@ pub mod packing;
 pub mod plot;
 pub mod vtk;
 
-use crate::protocol::config::{Config, ConfigReadError, GradingKind};
 use crate::analysis::grading::GradingCurve;
+use crate::protocol::config::{Config, ConfigReadError, GradingKind};
 use std::path::Path;
 
 /// Reads and validates a config file.
 pub fn read_config(path: &Path) -> Result<Config, ConfigReadError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|source| ConfigReadError::Io { path: path.display().to_string(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigReadError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
     let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
     Config::from_toml(&text, &path.display().to_string(), &base)
 }
@@ -29,7 +31,8 @@ pub fn resolve_grading(c: &Config) -> anyhow::Result<GradingCurve> {
         GradingKind::File => {
             let path = c.base_dir.join(&g.file);
             let (s, p) = packing::read_grading_csv(&path)?;
-            GradingCurve::new(s, p).map_err(|e| anyhow::anyhow!("{} (sample.grading.file): {e}", path.display()))?
+            GradingCurve::new(s, p)
+                .map_err(|e| anyhow::anyhow!("{} (sample.grading.file): {e}", path.display()))?
         }
     })
 }

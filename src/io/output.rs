@@ -5,15 +5,15 @@
 use super::atomic::{write_atomic, write_bytes_atomic};
 use super::{plot, vtk};
 use crate::analysis::stress::particle_stresses;
-use crate::protocol::{OedometerTest, Observer, Record};
 use crate::protocol::oedometer::StageProgress;
+use crate::protocol::{Observer, OedometerTest, Record};
 use anyhow::Context;
 use std::path::{Path, PathBuf};
 
 /// Columns of `compression.csv`.
 pub const COMPRESSION_COLUMNS: &str = "stage,step,target_pa,sigma_v_pa,sigma_top_pa,sigma_bottom_pa,sigma_h_pa,void_ratio,axial_strain,k0,coordination_number,n_particles,n_crushed,unbalanced_force_ratio,inertial_number,height_m";
 /// Columns of `energy.csv`.
-pub const ENERGY_COLUMNS: &str = "stage,step,boundary_work_j,gravity_work_j,elastic_j,kinetic_j,friction_j,viscous_j,local_damping_j,replacement_j,residual_j";
+pub const ENERGY_COLUMNS: &str = "stage,step,boundary_work_j,gravity_work_j,elastic_j,kinetic_j,friction_j,viscous_j,local_damping_j,replacement_j,stiffening_j,residual_j";
 
 /// Writes a run folder as the test records its states.
 pub struct RunOutput {
@@ -31,14 +31,24 @@ pub struct RunOutput {
 impl RunOutput {
     /// Creates the folder (and `vtk/`, `plots/`).
     pub fn create(dir: &Path, vtk: bool) -> anyhow::Result<Self> {
-        std::fs::create_dir_all(dir.join("plots")).with_context(|| format!("cannot create {}", dir.display()))?;
+        std::fs::create_dir_all(dir.join("plots"))
+            .with_context(|| format!("cannot create {}", dir.display()))?;
         if vtk {
-            std::fs::create_dir_all(dir.join("vtk")).with_context(|| format!("cannot create {}/vtk", dir.display()))?;
+            std::fs::create_dir_all(dir.join("vtk"))
+                .with_context(|| format!("cannot create {}/vtk", dir.display()))?;
         }
         // Fail early on an unwritable folder, before any simulation time is spent.
-        write_bytes_atomic(&dir.join(".write_test"), b"ok").with_context(|| format!("{} is not writable", dir.display()))?;
+        write_bytes_atomic(&dir.join(".write_test"), b"ok")
+            .with_context(|| format!("{} is not writable", dir.display()))?;
         let _ = std::fs::remove_file(dir.join(".write_test"));
-        Ok(RunOutput { dir: dir.into(), vtk, records: Vec::new(), vtk_entries: Vec::new(), contact_entries: Vec::new(), on_progress: Box::new(|_| {}) })
+        Ok(RunOutput {
+            dir: dir.into(),
+            vtk,
+            records: Vec::new(),
+            vtk_entries: Vec::new(),
+            contact_entries: Vec::new(),
+            on_progress: Box::new(|_| {}),
+        })
     }
 
     fn write_tables(&self) -> std::io::Result<()> {
@@ -49,8 +59,22 @@ impl RunOutput {
                 writeln!(
                     w,
                     "{},{},{:e},{:e},{:e},{:e},{:e},{:.8},{:.8e},{:.6},{:.6},{},{},{:.4e},{:.4e},{:e}",
-                    r.stage, r.step, r.target_pa, s.sigma_v_pa, s.sigma_top_pa, s.sigma_bottom_pa, s.sigma_h_pa, s.void_ratio, r.axial_strain, s.k0,
-                    s.coordination_number, r.n_particles, r.n_crushed, s.unbalanced_force_ratio, r.inertial_number, s.height_m
+                    r.stage,
+                    r.step,
+                    r.target_pa,
+                    s.sigma_v_pa,
+                    s.sigma_top_pa,
+                    s.sigma_bottom_pa,
+                    s.sigma_h_pa,
+                    s.void_ratio,
+                    r.axial_strain,
+                    s.k0,
+                    s.coordination_number,
+                    r.n_particles,
+                    r.n_crushed,
+                    s.unbalanced_force_ratio,
+                    r.inertial_number,
+                    s.height_m
                 )?;
             }
             Ok(())
@@ -61,8 +85,19 @@ impl RunOutput {
                 let e = &r.energy;
                 writeln!(
                     w,
-                    "{},{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e}",
-                    r.stage, r.step, e.boundary_work_j, e.gravity_work_j, e.elastic_j, e.kinetic_j, e.friction_j, e.viscous_j, e.local_damping_j, e.replacement_j, e.residual_j
+                    "{},{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e}",
+                    r.stage,
+                    r.step,
+                    e.boundary_work_j,
+                    e.gravity_work_j,
+                    e.elastic_j,
+                    e.kinetic_j,
+                    e.friction_j,
+                    e.viscous_j,
+                    e.local_damping_j,
+                    e.replacement_j,
+                    e.stiffening_j,
+                    e.residual_j
                 )?;
             }
             Ok(())
@@ -79,11 +114,19 @@ impl RunOutput {
         let st: Vec<[f64; 6]> = stress.iter().map(|s| s.0).collect();
         vtk::write_particles_vtu(
             &self.dir.join("vtk").join(&name),
-            &vtk::ParticleFrame { ids: &p.id, positions: &pos, radii: &p.radius, velocities: &vel, stress: &st, contact_count: &count },
+            &vtk::ParticleFrame {
+                ids: &p.id,
+                positions: &pos,
+                radii: &p.radius,
+                velocities: &vel,
+                stress: &st,
+                contact_count: &count,
+            },
         )?;
         // Force chains: touching pairs and wall contacts.
         let c = &w.contacts;
-        let (mut ends, mut fnorm, mut ftan, mut force, mut wall) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut ends, mut fnorm, mut ftan, mut force, mut wall) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for k in 0..c.len() {
             if c.normal_force[k] > 0.0 {
                 let (a, b) = (c.i[k] as usize, c.j[k] as usize);
@@ -113,7 +156,13 @@ impl RunOutput {
         let cname = format!("contacts_{:04}.vtu", self.records.len() - 1);
         vtk::write_contacts_vtu(
             &self.dir.join("vtk").join(&cname),
-            &vtk::ContactFrame { endpoints: &ends, normal_force: &fnorm, tangential_force: &ftan, force: &force, is_wall: &wall },
+            &vtk::ContactFrame {
+                endpoints: &ends,
+                normal_force: &fnorm,
+                tangential_force: &ftan,
+                force: &force,
+                is_wall: &wall,
+            },
         )?;
         // ParaView's time axis is the record number; the stress is in compression.csv.
         let idx = self.records.len() as f64 - 1.0;
@@ -127,8 +176,16 @@ impl RunOutput {
     /// Writes the compression plot from the records so far.
     pub fn write_plots(&self) -> anyhow::Result<()> {
         let peak = self.records.iter().map(|r| r.target_pa).fold(0.0, f64::max);
-        let k_peak = self.records.iter().position(|r| r.target_pa == peak).unwrap_or(0);
-        let pts = |rs: &[Record]| rs.iter().map(|r| (r.state.sigma_v_pa, r.state.void_ratio)).collect::<Vec<_>>();
+        let k_peak = self
+            .records
+            .iter()
+            .position(|r| r.target_pa == peak)
+            .unwrap_or(0);
+        let pts = |rs: &[Record]| {
+            rs.iter()
+                .map(|r| (r.state.sigma_v_pa, r.state.void_ratio))
+                .collect::<Vec<_>>()
+        };
         let (load, unload) = self.records.split_at((k_peak + 1).min(self.records.len()));
         let mut unload_pts = pts(unload);
         if let Some(last) = load.last() {
@@ -136,7 +193,11 @@ impl RunOutput {
                 unload_pts.insert(0, (last.state.sigma_v_pa, last.state.void_ratio));
             }
         }
-        plot::compression_curve(&self.dir.join("plots").join("compression"), &pts(load), &unload_pts)?;
+        plot::compression_curve(
+            &self.dir.join("plots").join("compression"),
+            &pts(load),
+            &unload_pts,
+        )?;
         Ok(())
     }
 

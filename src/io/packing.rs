@@ -20,16 +20,32 @@ pub struct TableError {
 /// Every value must be a finite number.
 pub fn read_numeric_csv(path: &Path, columns: &[&str]) -> Result<Vec<Vec<f64>>, TableError> {
     let file = path.display().to_string();
-    let err = |line: u64, message: String| TableError { file: file.clone(), line, message };
+    let err = |line: u64, message: String| TableError {
+        file: file.clone(),
+        line,
+        message,
+    };
     let mut rdr = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_path(path)
         .map_err(|e| err(0, format!("cannot open: {e}")))?;
-    let header = rdr.headers().map_err(|e| err(1, format!("bad header: {e}")))?.clone();
+    let header = rdr
+        .headers()
+        .map_err(|e| err(1, format!("bad header: {e}")))?
+        .clone();
     let idx: Vec<usize> = columns
         .iter()
         .map(|c| {
-            header.iter().position(|h| h == *c).ok_or_else(|| err(1, format!("missing column `{c}` (header is `{}`; need {})", header.iter().collect::<Vec<_>>().join(","), columns.join(","))))
+            header.iter().position(|h| h == *c).ok_or_else(|| {
+                err(
+                    1,
+                    format!(
+                        "missing column `{c}` (header is `{}`; need {})",
+                        header.iter().collect::<Vec<_>>().join(","),
+                        columns.join(",")
+                    ),
+                )
+            })
         })
         .collect::<Result<_, _>>()?;
     let mut out = Vec::new();
@@ -39,7 +55,9 @@ pub fn read_numeric_csv(path: &Path, columns: &[&str]) -> Result<Vec<Vec<f64>>, 
         let mut row = Vec::with_capacity(idx.len());
         for (&k, name) in idx.iter().zip(columns) {
             let s = rec.get(k).unwrap_or("");
-            let v: f64 = s.parse().map_err(|_| err(line, format!("column `{name}`: `{s}` is not a number")))?;
+            let v: f64 = s
+                .parse()
+                .map_err(|_| err(line, format!("column `{name}`: `{s}` is not a number")))?;
             if !v.is_finite() {
                 return Err(err(line, format!("column `{name}`: `{s}` is not finite")));
             }
@@ -60,7 +78,11 @@ pub fn read_packing_csv(path: &Path) -> Result<(Vec<DVec3>, Vec<f64>), TableErro
     let mut rad = Vec::with_capacity(rows.len());
     for (k, r) in rows.iter().enumerate() {
         if r[3] <= 0.0 {
-            return Err(TableError { file: path.display().to_string(), line: k as u64 + 2, message: format!("column `radius`: {} must be > 0 (m)", r[3]) });
+            return Err(TableError {
+                file: path.display().to_string(),
+                line: k as u64 + 2,
+                message: format!("column `radius`: {} must be > 0 (m)", r[3]),
+            });
         }
         pos.push(DVec3::new(r[0], r[1], r[2]));
         rad.push(r[3]);
@@ -93,7 +115,10 @@ pub fn write_packing_csv(path: &Path, pos: &[DVec3], radius: &[f64]) -> std::io:
 /// Reads a grading `sieve_m,percent_passing`.
 pub fn read_grading_csv(path: &Path) -> Result<(Vec<f64>, Vec<f64>), TableError> {
     let rows = read_numeric_csv(path, &["sieve_m", "percent_passing"])?;
-    Ok((rows.iter().map(|r| r[0]).collect(), rows.iter().map(|r| r[1]).collect()))
+    Ok((
+        rows.iter().map(|r| r[0]).collect(),
+        rows.iter().map(|r| r[1]).collect(),
+    ))
 }
 
 #[cfg(test)]
@@ -110,18 +135,34 @@ mod tests {
         assert_eq!(r[0], 0.5);
         std::fs::write(&p, "x,y,z,radius\n1,2,3,0.5\n1,2,abc,0.5\n").unwrap();
         let e = read_packing_csv(&p).unwrap_err().to_string();
-        assert!(e.contains(":3:") && e.contains("`abc` is not a number"), "{e}");
+        assert!(
+            e.contains(":3:") && e.contains("`abc` is not a number"),
+            "{e}"
+        );
         std::fs::write(&p, "x,y,radius\n1,2,3\n").unwrap();
-        assert!(read_packing_csv(&p).unwrap_err().to_string().contains("missing column `z`"));
+        assert!(
+            read_packing_csv(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("missing column `z`")
+        );
         std::fs::write(&p, "x,y,z,radius\n1,2,3,-1\n").unwrap();
-        assert!(read_packing_csv(&p).unwrap_err().to_string().contains("must be > 0"));
+        assert!(
+            read_packing_csv(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("must be > 0")
+        );
     }
 
     #[test]
     fn shared_gradings_are_valid_inputs() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/gradings");
         if let Ok(entries) = std::fs::read_dir(&dir) {
-            for e in entries.flatten().filter(|e| e.path().extension().is_some_and(|x| x == "csv")) {
+            for e in entries
+                .flatten()
+                .filter(|e| e.path().extension().is_some_and(|x| x == "csv"))
+            {
                 let (s, p) = read_grading_csv(&e.path()).unwrap();
                 crate::analysis::grading::GradingCurve::new(s, p).unwrap();
             }

@@ -54,7 +54,10 @@ pub fn bench_world(rows: &[[f64; 4]], tiles: usize) -> World {
             }
         }
     }
-    let m = Material { youngs_modulus_pa: 1e8, poisson_ratio: 0.25 };
+    let m = Material {
+        youngs_modulus_pa: 1e8,
+        poisson_ratio: 0.25,
+    };
     let params = PairParameters::new(ContactModel::HertzMindlin, &m, &m, 0.5, 0.5, 0.0);
     let l = BOX_SIDE_M * tiles as f64;
     let plane = |name: &str, point: DVec3, normal: DVec3, v: f64| Wall {
@@ -69,14 +72,29 @@ pub fn bench_world(rows: &[[f64; 4]], tiles: usize) -> World {
         plane("y0", DVec3::ZERO, DVec3::Y, 0.0),
         plane("y1", DVec3::new(0.0, l, 0.0), -DVec3::Y, 0.0),
         plane("bottom", DVec3::ZERO, DVec3::Z, 0.0),
-        plane("top", DVec3::new(0.0, 0.0, PLATEN_Z_M), -DVec3::Z, -PLATEN_SPEED_M_S),
+        plane(
+            "top",
+            DVec3::new(0.0, 0.0, PLATEN_Z_M),
+            -DVec3::Z,
+            -PLATEN_SPEED_M_S,
+        ),
     ];
-    let solver = SolverParameters { dt: 1e-6, gravity: DVec3::new(0.0, 0.0, -9.81), local_damping: 0.0, skin: 1e-4 };
+    let solver = SolverParameters {
+        dt: 1e-6,
+        gravity: DVec3::new(0.0, 0.0, -9.81),
+        local_damping: 0.0,
+        skin: 1e-4,
+    };
     World::new(p, walls, params, solver)
 }
 
 /// Runs `warmup` untimed and `steps` timed steps on the benchmark world.
-pub fn run_bench(w: &mut World, warmup: usize, steps: usize, threads: usize) -> Result<BenchResult, crate::dem::DemFault> {
+pub fn run_bench(
+    w: &mut World,
+    warmup: usize,
+    steps: usize,
+    threads: usize,
+) -> Result<BenchResult, crate::dem::DemFault> {
     let cpp = |w: &World| 2.0 * w.last.pairs.touching as f64 / w.particles.len() as f64;
     for _ in 0..warmup {
         w.step()?;
@@ -103,6 +121,7 @@ pub fn run_bench(w: &mut World, warmup: usize, steps: usize, threads: usize) -> 
         contacts_per_particle: samples.iter().sum::<f64>() / samples.len() as f64,
         platen_force_n: w.last.wall_force[5].z.abs(),
         rebuilds: w.contacts.rebuilds - rebuilds0,
-        stage_seconds: [t.integrate, t.neighbours, t.pair_forces, t.walls_gather].map(|d| d.as_secs_f64()),
+        stage_seconds: [t.integrate, t.neighbours, t.pair_forces, t.walls_gather]
+            .map(|d| d.as_secs_f64()),
     })
 }

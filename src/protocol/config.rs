@@ -22,7 +22,11 @@ pub struct ConfigError {
 }
 
 fn bad(field: &str, value: impl std::fmt::Display, allowed: &str) -> ConfigError {
-    ConfigError { field: field.into(), value: value.to_string(), allowed: allowed.into() }
+    ConfigError {
+        field: field.into(),
+        value: value.to_string(),
+        allowed: allowed.into(),
+    }
 }
 
 /// Grain material.
@@ -81,7 +85,11 @@ pub struct ContactConfig {
 
 impl Default for ContactConfig {
     fn default() -> Self {
-        ContactConfig { model: ContactModelName::HertzMindlin, normal_stiffness_n_m: 1e6, shear_stiffness_n_m: 7e5 }
+        ContactConfig {
+            model: ContactModelName::HertzMindlin,
+            normal_stiffness_n_m: 1e6,
+            shear_stiffness_n_m: 7e5,
+        }
     }
 }
 
@@ -148,7 +156,7 @@ impl Default for SampleConfig {
     fn default() -> Self {
         SampleConfig {
             n_particles: 2000,
-            initial_void_ratio: 0.62,
+            initial_void_ratio: 0.70,
             void_ratio_tolerance: 0.01,
             preparation_attempts: 4,
             grading: GradingConfig::default(),
@@ -226,7 +234,9 @@ impl LoadingConfig {
         }
         let mut out = Vec::new();
         let decades = (self.max_pa / self.start_pa).log10();
-        let n = (decades * self.stages_per_decade as f64 - 1e-9).ceil().max(0.0) as usize;
+        let n = (decades * self.stages_per_decade as f64 - 1e-9)
+            .ceil()
+            .max(0.0) as usize;
         for k in 0..n {
             out.push(self.start_pa * 10f64.powf(k as f64 / self.stages_per_decade as f64));
         }
@@ -304,7 +314,10 @@ pub struct OutputConfig {
 
 impl Default for OutputConfig {
     fn default() -> Self {
-        OutputConfig { vtk: true, plots: true }
+        OutputConfig {
+            vtk: true,
+            plots: true,
+        }
     }
 }
 
@@ -363,16 +376,22 @@ pub enum ConfigReadError {
 impl Config {
     /// Parses TOML text (`origin` names it in errors) and validates it.
     pub fn from_toml(text: &str, origin: &str, base_dir: &Path) -> Result<Config, ConfigReadError> {
-        let mut c: Config = toml::from_str(text)
-            .map_err(|e| ConfigReadError::Parse { path: origin.into(), message: e.to_string() })?;
+        let mut c: Config = toml::from_str(text).map_err(|e| ConfigReadError::Parse {
+            path: origin.into(),
+            message: e.to_string(),
+        })?;
         c.base_dir = base_dir.to_path_buf();
-        c.validate().map_err(|source| ConfigReadError::Invalid { path: origin.into(), source })?;
+        c.validate().map_err(|source| ConfigReadError::Invalid {
+            path: origin.into(),
+            source,
+        })?;
         Ok(c)
     }
 
     /// The embedded default, validated.
     pub fn embedded_default() -> Config {
-        Config::from_toml(EXAMPLE_CONFIG, "<embedded default>", Path::new(".")).expect("embedded default config is valid")
+        Config::from_toml(EXAMPLE_CONFIG, "<embedded default>", Path::new("."))
+            .expect("embedded default config is valid")
     }
 
     /// The resolved config as TOML, every default filled in.
@@ -385,31 +404,61 @@ impl Config {
         let m = &self.material;
         pos("material.density_kg_m3", m.density_kg_m3)?;
         pos("material.youngs_modulus_pa", m.youngs_modulus_pa)?;
-        range("material.poisson_ratio", m.poisson_ratio, -1.0, 0.5, "-1 < value < 0.5")?;
+        range(
+            "material.poisson_ratio",
+            m.poisson_ratio,
+            -1.0,
+            0.5,
+            "-1 < value < 0.5",
+        )?;
         nonneg("material.friction", m.friction)?;
         if !(m.restitution > 0.0 && m.restitution <= 1.0) {
             return Err(bad("material.restitution", m.restitution, "0 < value <= 1"));
         }
         nonneg("material.rolling_friction", m.rolling_friction)?;
         if self.contact.model == ContactModelName::Linear {
-            pos("contact.normal_stiffness_n_m", self.contact.normal_stiffness_n_m)?;
-            pos("contact.shear_stiffness_n_m", self.contact.shear_stiffness_n_m)?;
+            pos(
+                "contact.normal_stiffness_n_m",
+                self.contact.normal_stiffness_n_m,
+            )?;
+            pos(
+                "contact.shear_stiffness_n_m",
+                self.contact.shear_stiffness_n_m,
+            )?;
         }
         let s = &self.sample;
         if s.n_particles < 2 || s.n_particles > 50_000_000 {
-            return Err(bad("sample.n_particles", s.n_particles, "an integer from 2 to 50000000"));
+            return Err(bad(
+                "sample.n_particles",
+                s.n_particles,
+                "an integer from 2 to 50000000",
+            ));
         }
-        range("sample.initial_void_ratio", s.initial_void_ratio, 0.3, 3.0, "0.3 < value < 3 (spheres jam near 0.56 when frictionless)")?;
+        range(
+            "sample.initial_void_ratio",
+            s.initial_void_ratio,
+            0.3,
+            3.0,
+            "0.3 < value < 3 (spheres jam near 0.56 when frictionless)",
+        )?;
         pos("sample.void_ratio_tolerance", s.void_ratio_tolerance)?;
         if s.preparation_attempts == 0 || s.preparation_attempts > 20 {
-            return Err(bad("sample.preparation_attempts", s.preparation_attempts, "an integer from 1 to 20"));
+            return Err(bad(
+                "sample.preparation_attempts",
+                s.preparation_attempts,
+                "an integer from 1 to 20",
+            ));
         }
         let g = &s.grading;
         match g.kind {
             GradingKind::Uniform => {
                 pos("sample.grading.d_min_m", g.d_min_m)?;
                 if !(g.d_max_m >= g.d_min_m) || !g.d_max_m.is_finite() {
-                    return Err(bad("sample.grading.d_max_m", g.d_max_m, "a diameter in m, >= sample.grading.d_min_m"));
+                    return Err(bad(
+                        "sample.grading.d_max_m",
+                        g.d_max_m,
+                        "a diameter in m, >= sample.grading.d_min_m",
+                    ));
                 }
             }
             GradingKind::Table => {
@@ -418,32 +467,64 @@ impl Config {
             }
             GradingKind::File => {
                 if g.file.is_empty() {
-                    return Err(bad("sample.grading.file", "\"\"", "the path of a sieve_m,percent_passing CSV"));
+                    return Err(bad(
+                        "sample.grading.file",
+                        "\"\"",
+                        "the path of a sieve_m,percent_passing CSV",
+                    ));
                 }
             }
         }
         let c = &self.cell;
         if !(c.diameter_m == 0.0 || (c.diameter_m > 0.0 && c.diameter_m.is_finite())) {
-            return Err(bad("cell.diameter_m", c.diameter_m, "0 (automatic) or a diameter in m > 0"));
+            return Err(bad(
+                "cell.diameter_m",
+                c.diameter_m,
+                "0 (automatic) or a diameter in m > 0",
+            ));
         }
-        range("cell.height_to_diameter", c.height_to_diameter, 0.05, 20.0, "0.05 < value < 20")?;
+        range(
+            "cell.height_to_diameter",
+            c.height_to_diameter,
+            0.05,
+            20.0,
+            "0.05 < value < 20",
+        )?;
         nonneg("cell.wall_friction", c.wall_friction)?;
         nonneg("cell.platen_friction", c.platen_friction)?;
         pos("cell.wall_youngs_modulus_pa", c.wall_youngs_modulus_pa)?;
-        range("cell.wall_poisson_ratio", c.wall_poisson_ratio, -1.0, 0.5, "-1 < value < 0.5")?;
+        range(
+            "cell.wall_poisson_ratio",
+            c.wall_poisson_ratio,
+            -1.0,
+            0.5,
+            "-1 < value < 0.5",
+        )?;
         let l = &self.loading;
         if l.stages_pa.is_empty() {
             pos("loading.start_pa", l.start_pa)?;
             if !(l.max_pa >= l.start_pa) || !l.max_pa.is_finite() {
-                return Err(bad("loading.max_pa", l.max_pa, "a stress in Pa >= loading.start_pa"));
+                return Err(bad(
+                    "loading.max_pa",
+                    l.max_pa,
+                    "a stress in Pa >= loading.start_pa",
+                ));
             }
             if l.stages_per_decade == 0 || l.stages_per_decade > 100 {
-                return Err(bad("loading.stages_per_decade", l.stages_per_decade, "an integer from 1 to 100"));
+                return Err(bad(
+                    "loading.stages_per_decade",
+                    l.stages_per_decade,
+                    "an integer from 1 to 100",
+                ));
             }
             for (k, &u) in l.unload_pa.iter().enumerate() {
                 let prev = if k == 0 { l.max_pa } else { l.unload_pa[k - 1] };
                 if !(u > 0.0 && u < prev) {
-                    return Err(bad(&format!("loading.unload_pa[{k}]"), u, "decreasing stresses in Pa, > 0 and below the previous stage"));
+                    return Err(bad(
+                        &format!("loading.unload_pa[{k}]"),
+                        u,
+                        "decreasing stresses in Pa, > 0 and below the previous stage",
+                    ));
                 }
             }
         } else {
@@ -452,17 +533,49 @@ impl Config {
             }
         }
         let v = &self.solver;
-        range("solver.time_step_safety", v.time_step_safety, 0.0, 1.0, "0 < value < 1 (about 0.2)")?;
+        range(
+            "solver.time_step_safety",
+            v.time_step_safety,
+            0.0,
+            1.0,
+            "0 < value < 1 (about 0.2)",
+        )?;
         if !(v.density_scaling >= 1.0 && v.density_scaling.is_finite()) {
-            return Err(bad("solver.density_scaling", v.density_scaling, "a factor >= 1 (1 = off)"));
+            return Err(bad(
+                "solver.density_scaling",
+                v.density_scaling,
+                "a factor >= 1 (1 = off)",
+            ));
         }
         nonneg("solver.scaling_min_diameter_m", v.scaling_min_diameter_m)?;
         if !(v.local_damping >= 0.0 && v.local_damping < 1.0) {
-            return Err(bad("solver.local_damping", v.local_damping, "0 <= value < 1 (about 0.7)"));
+            return Err(bad(
+                "solver.local_damping",
+                v.local_damping,
+                "0 <= value < 1 (about 0.7)",
+            ));
         }
-        range("solver.equilibrium_tolerance", v.equilibrium_tolerance, 0.0, 1.0, "0 < value < 1 (about 1e-4)")?;
-        range("solver.stress_tolerance", v.stress_tolerance, 0.0, 0.5, "0 < value < 0.5 (about 0.01)")?;
-        range("solver.max_inertial_number", v.max_inertial_number, 0.0, 0.1, "0 < value < 0.1 (quasi-static below 1e-3)")?;
+        range(
+            "solver.equilibrium_tolerance",
+            v.equilibrium_tolerance,
+            0.0,
+            1.0,
+            "0 < value < 1 (about 1e-4)",
+        )?;
+        range(
+            "solver.stress_tolerance",
+            v.stress_tolerance,
+            0.0,
+            0.5,
+            "0 < value < 0.5 (about 0.01)",
+        )?;
+        range(
+            "solver.max_inertial_number",
+            v.max_inertial_number,
+            0.0,
+            0.1,
+            "0 < value < 0.1 (quasi-static below 1e-3)",
+        )?;
         if !(v.servo_gain > 0.0 && v.servo_gain <= 1.0) {
             return Err(bad("solver.servo_gain", v.servo_gain, "0 < value <= 1"));
         }
@@ -470,11 +583,25 @@ impl Config {
             return Err(bad("solver.check_interval", 0, "an integer >= 1"));
         }
         if v.max_steps_per_stage < v.check_interval {
-            return Err(bad("solver.max_steps_per_stage", v.max_steps_per_stage, "an integer >= solver.check_interval"));
+            return Err(bad(
+                "solver.max_steps_per_stage",
+                v.max_steps_per_stage,
+                "an integer >= solver.check_interval",
+            ));
         }
-        range("solver.skin_fraction", v.skin_fraction, 0.0, 2.0, "0 < value < 2 (about 0.1)")?;
+        range(
+            "solver.skin_fraction",
+            v.skin_fraction,
+            0.0,
+            2.0,
+            "0 < value < 2 (about 0.1)",
+        )?;
         if !(v.gravity_m_s2 >= 0.0 && v.gravity_m_s2 < 1e3) {
-            return Err(bad("solver.gravity_m_s2", v.gravity_m_s2, "0 <= value < 1000"));
+            return Err(bad(
+                "solver.gravity_m_s2",
+                v.gravity_m_s2,
+                "0 <= value < 1000",
+            ));
         }
         if v.threads > 1024 {
             return Err(bad("solver.threads", v.threads, "0 (all cores) to 1024"));
@@ -484,15 +611,27 @@ impl Config {
 }
 
 fn pos(field: &str, v: f64) -> Result<(), ConfigError> {
-    if v > 0.0 && v.is_finite() { Ok(()) } else { Err(bad(field, v, "a finite number > 0")) }
+    if v > 0.0 && v.is_finite() {
+        Ok(())
+    } else {
+        Err(bad(field, v, "a finite number > 0"))
+    }
 }
 
 fn nonneg(field: &str, v: f64) -> Result<(), ConfigError> {
-    if v >= 0.0 && v.is_finite() { Ok(()) } else { Err(bad(field, v, "a finite number >= 0")) }
+    if v >= 0.0 && v.is_finite() {
+        Ok(())
+    } else {
+        Err(bad(field, v, "a finite number >= 0"))
+    }
 }
 
 fn range(field: &str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<(), ConfigError> {
-    if v > lo && v < hi { Ok(()) } else { Err(bad(field, v, allowed)) }
+    if v > lo && v < hi {
+        Ok(())
+    } else {
+        Err(bad(field, v, allowed))
+    }
 }
 
 #[cfg(test)]
@@ -515,7 +654,9 @@ mod tests {
     }
 
     fn err(text: &str) -> String {
-        Config::from_toml(text, "t.toml", Path::new(".")).unwrap_err().to_string()
+        Config::from_toml(text, "t.toml", Path::new("."))
+            .unwrap_err()
+            .to_string()
     }
 
     #[test]
@@ -534,7 +675,13 @@ mod tests {
 
     #[test]
     fn log_spaced_stages() {
-        let l = LoadingConfig { start_pa: 1e5, max_pa: 1e7, stages_per_decade: 2, unload_pa: vec![1e6], ..Default::default() };
+        let l = LoadingConfig {
+            start_pa: 1e5,
+            max_pa: 1e7,
+            stages_per_decade: 2,
+            unload_pa: vec![1e6],
+            ..Default::default()
+        };
         let s = l.stage_targets();
         assert_eq!(s.len(), 6);
         assert!((s[1] - 1e5 * 10f64.sqrt()).abs() < 1e-6);

@@ -11,7 +11,10 @@ use crate::analysis::grading::{GradingCurve, d50_of_spheres};
 use crate::dem::materials::{ContactModel, Material, PairParameters};
 use crate::dem::{ParticleSet, World};
 use config::{Config, ContactModelName};
-use oedometer::{Cell, Servo, StageControl, StageError, StageProgress, max_platen_speed, measure, run_stage, top_height};
+use oedometer::{
+    Cell, Servo, StageControl, StageError, StageProgress, max_platen_speed, measure, run_stage,
+    top_height,
+};
 
 /// Energy budget at a recorded state, cumulative since the end of preparation, J.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -32,6 +35,8 @@ pub struct EnergyRow {
     pub local_damping_j: f64,
     /// Energy added by particle replacements.
     pub replacement_j: f64,
+    /// Work of the tangential stiffness change (Mindlin spring, not conservative).
+    pub stiffening_j: f64,
     /// Work in − (stored + dissipated).
     pub residual_j: f64,
 }
@@ -114,17 +119,56 @@ pub struct OedometerTest {
 
 /// Grain material and pair parameters of a config.
 pub fn contact_parameters(c: &Config) -> (Material, ContactModel, PairParameters, Cell) {
-    let grain = Material { youngs_modulus_pa: c.material.youngs_modulus_pa, poisson_ratio: c.material.poisson_ratio };
-    let wall = Material { youngs_modulus_pa: c.cell.wall_youngs_modulus_pa, poisson_ratio: c.cell.wall_poisson_ratio };
+    let grain = Material {
+        youngs_modulus_pa: c.material.youngs_modulus_pa,
+        poisson_ratio: c.material.poisson_ratio,
+    };
+    let wall = Material {
+        youngs_modulus_pa: c.cell.wall_youngs_modulus_pa,
+        poisson_ratio: c.cell.wall_poisson_ratio,
+    };
     let model = match c.contact.model {
         ContactModelName::HertzMindlin => ContactModel::HertzMindlin,
-        ContactModelName::Linear => ContactModel::Linear { kn: c.contact.normal_stiffness_n_m, ks: c.contact.shear_stiffness_n_m },
+        ContactModelName::Linear => ContactModel::Linear {
+            kn: c.contact.normal_stiffness_n_m,
+            ks: c.contact.shear_stiffness_n_m,
+        },
     };
     let m = &c.material;
-    let pair = PairParameters::new(model, &grain, &grain, m.friction, m.restitution, m.rolling_friction);
-    let ring = PairParameters::new(model, &grain, &wall, c.cell.wall_friction, m.restitution, m.rolling_friction);
-    let platen = PairParameters::new(model, &grain, &wall, c.cell.platen_friction, m.restitution, m.rolling_friction);
-    (grain, model, pair, Cell { radius_m: 0.0, ring, platen })
+    let pair = PairParameters::new(
+        model,
+        &grain,
+        &grain,
+        m.friction,
+        m.restitution,
+        m.rolling_friction,
+    );
+    let ring = PairParameters::new(
+        model,
+        &grain,
+        &wall,
+        c.cell.wall_friction,
+        m.restitution,
+        m.rolling_friction,
+    );
+    let platen = PairParameters::new(
+        model,
+        &grain,
+        &wall,
+        c.cell.platen_friction,
+        m.restitution,
+        m.rolling_friction,
+    );
+    (
+        grain,
+        model,
+        pair,
+        Cell {
+            radius_m: 0.0,
+            ring,
+            platen,
+        },
+    )
 }
 
 /// Cell radius (m) for grains of solid volume `vs` (m³) at void ratio `e` and the config's
@@ -143,8 +187,16 @@ pub fn estimate(c: &Config, grading: &GradingCurve) -> (f64, f64) {
     let (grain, model, _, _) = contact_parameters(c);
     let d_min = grading.sieve_m[0].max(grading.size_at(0.5));
     let mut p = ParticleSet::default();
-    p.push(crate::math::DVec3::ZERO, 0.5 * d_min, c.material.density_kg_m3);
-    p.apply_density_scaling(c.solver.density_scaling, 0.5 * c.solver.scaling_min_diameter_m, c.material.density_kg_m3);
+    p.push(
+        crate::math::DVec3::ZERO,
+        0.5 * d_min,
+        c.material.density_kg_m3,
+    );
+    p.apply_density_scaling(
+        c.solver.density_scaling,
+        0.5 * c.solver.scaling_min_diameter_m,
+        c.material.density_kg_m3,
+    );
     let dt = oedometer::time_step(&p, &grain, &model, c.solver.time_step_safety);
     let d50 = grading.size_at(50.0);
     let vs = c.sample.n_particles as f64 * std::f64::consts::PI / 6.0 * d50.powi(3);
@@ -169,7 +221,13 @@ impl OedometerTest {
         let control_for = |h: f64, d50: f64| StageControl {
             servo: Servo {
                 gain: c.solver.servo_gain,
-                max_speed: max_platen_speed(c.solver.max_inertial_number, h, d50, rho * c.solver.density_scaling, seating),
+                max_speed: max_platen_speed(
+                    c.solver.max_inertial_number,
+                    h,
+                    d50,
+                    rho * c.solver.density_scaling,
+                    seating,
+                ),
             },
             equilibrium_tolerance: c.solver.equilibrium_tolerance,
             stress_tolerance: c.solver.stress_tolerance,
@@ -187,32 +245,72 @@ impl OedometerTest {
                 let r_cell = if c.cell.diameter_m > 0.0 {
                     0.5 * c.cell.diameter_m
                 } else {
-                    pos.iter().zip(&radius).map(|(x, r)| (x.x * x.x + x.y * x.y).sqrt() + r).fold(0.0, f64::max)
+                    pos.iter()
+                        .zip(&radius)
+                        .map(|(x, r)| (x.x * x.x + x.y * x.y).sqrt() + r)
+                        .fold(0.0, f64::max)
                 };
                 cell.radius_m = r_cell;
-                let top = pos.iter().zip(&radius).map(|(x, r)| x.z + r).fold(0.0, f64::max);
+                let top = pos
+                    .iter()
+                    .zip(&radius)
+                    .map(|(x, r)| x.z + r)
+                    .fold(0.0, f64::max);
                 let dt = oedometer::time_step(&p, &grain, &model, c.solver.time_step_safety);
                 let skin = skin_of(2.0 * p.radius_range().0);
-                let solver = oedometer::solver_parameters(dt, c.solver.gravity_m_s2, c.solver.local_damping, skin);
+                let solver = oedometer::solver_parameters(
+                    dt,
+                    c.solver.gravity_m_s2,
+                    c.solver.local_damping,
+                    skin,
+                );
                 let diam: Vec<f64> = radius.iter().map(|r| 2.0 * r).collect();
                 let mut w = World::new(p, cell.walls(top), pair, solver);
                 let vs = w.particles.solid_volume();
-                let steps = run_stage(&mut w, &cell, vs, 0, seating, &control_for(top, d50_of_spheres(&diam)), progress)?;
+                let steps = run_stage(
+                    &mut w,
+                    &cell,
+                    vs,
+                    0,
+                    seating,
+                    &control_for(top, d50_of_spheres(&diam)),
+                    progress,
+                )?;
                 w.energy = Default::default();
-                (w, PreparationReport { method: "packing-file".into(), friction_used: c.material.friction, attempts: vec![], steps: steps as u64 })
+                (
+                    w,
+                    PreparationReport {
+                        method: "packing-file".into(),
+                        friction_used: c.material.friction,
+                        attempts: vec![],
+                        steps: steps as u64,
+                    },
+                )
             }
             None => {
                 let mut rng = crate::math::stream(c.solver.seed, 0, 0x6ad);
                 let diameters = grading.sample_diameters(c.sample.n_particles, &mut rng);
-                let vs: f64 = diameters.iter().map(|d| std::f64::consts::PI / 6.0 * d * d * d).sum();
+                let vs: f64 = diameters
+                    .iter()
+                    .map(|d| std::f64::consts::PI / 6.0 * d * d * d)
+                    .sum();
                 cell.radius_m = cell_radius(c, vs, c.sample.initial_void_ratio);
-                let h = preparation::height_at_void_ratio(vs, c.sample.initial_void_ratio, cell.radius_m);
+                let h = preparation::height_at_void_ratio(
+                    vs,
+                    c.sample.initial_void_ratio,
+                    cell.radius_m,
+                );
                 let d_min = diameters.iter().cloned().fold(f64::INFINITY, f64::min);
                 let mut probe = ParticleSet::default();
                 probe.push(crate::math::DVec3::ZERO, 0.5 * d_min, rho);
                 probe.apply_density_scaling(scaling.0, 0.5 * scaling.1, rho);
                 let dt = oedometer::time_step(&probe, &grain, &model, c.solver.time_step_safety);
-                let solver = oedometer::solver_parameters(dt, c.solver.gravity_m_s2, c.solver.local_damping, skin_of(d_min));
+                let solver = oedometer::solver_parameters(
+                    dt,
+                    c.solver.gravity_m_s2,
+                    c.solver.local_damping,
+                    skin_of(d_min),
+                );
                 let plan = preparation::PreparationPlan {
                     diameters: &diameters,
                     density: rho,
@@ -273,7 +371,7 @@ impl OedometerTest {
         let e = &w.energy;
         let elastic = w.elastic_energy() - self.baseline_elastic;
         let kinetic = w.kinetic_energy() - self.baseline_kinetic;
-        let residual = e.boundary_work_j + e.gravity_work_j + e.replacement_j
+        let residual = e.boundary_work_j + e.gravity_work_j + e.replacement_j + e.stiffening_j
             - (elastic + kinetic + e.friction_j + e.viscous_j + e.local_damping_j);
         EnergyRow {
             boundary_work_j: e.boundary_work_j,
@@ -284,6 +382,7 @@ impl OedometerTest {
             viscous_j: e.viscous_j,
             local_damping_j: e.local_damping_j,
             replacement_j: e.replacement_j,
+            stiffening_j: e.stiffening_j,
             residual_j: residual,
         }
     }
@@ -315,10 +414,26 @@ impl OedometerTest {
             let h0 = top_height(&self.world);
             let t0 = self.world.time;
             let mut ctl = self.control;
-            ctl.servo.max_speed = max_platen_speed(self.config.solver.max_inertial_number, h0, self.d50, rho, target);
+            ctl.servo.max_speed = max_platen_speed(
+                self.config.solver.max_inertial_number,
+                h0,
+                self.d50,
+                rho,
+                target,
+            );
             let mut prog = |p: &StageProgress| obs.progress(p);
-            run_stage(&mut self.world, &self.cell, self.solid_volume, stage, target, &ctl, &mut prog)?;
-            let rate = (top_height(&self.world) - h0).abs() / h0 / (self.world.time - t0).max(f64::MIN_POSITIVE);
+            run_stage(
+                &mut self.world,
+                &self.cell,
+                self.solid_volume,
+                stage,
+                target,
+                &ctl,
+                &mut prog,
+            )?;
+            let rate = (top_height(&self.world) - h0).abs()
+                / h0
+                / (self.world.time - t0).max(f64::MIN_POSITIVE);
             let rec = self.make_record(stage, rate);
             self.records.push(rec);
             obs.record(self, &rec)?;

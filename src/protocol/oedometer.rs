@@ -34,16 +34,31 @@ impl Cell {
     /// The three walls with the top platen at height `top_z` (m).
     pub fn walls(&self, top_z: f64) -> Vec<Wall> {
         vec![
-            Wall { name: "bottom".into(), shape: WallShape::Plane { point: DVec3::ZERO, normal: DVec3::Z }, velocity: DVec3::ZERO, params: self.platen },
+            Wall {
+                name: "bottom".into(),
+                shape: WallShape::Plane {
+                    point: DVec3::ZERO,
+                    normal: DVec3::Z,
+                },
+                velocity: DVec3::ZERO,
+                params: self.platen,
+            },
             Wall {
                 name: "top".into(),
-                shape: WallShape::Plane { point: DVec3::new(0.0, 0.0, top_z), normal: -DVec3::Z },
+                shape: WallShape::Plane {
+                    point: DVec3::new(0.0, 0.0, top_z),
+                    normal: -DVec3::Z,
+                },
                 velocity: DVec3::ZERO,
                 params: self.platen,
             },
             Wall {
                 name: "ring".into(),
-                shape: WallShape::CylinderInside { center_x: 0.0, center_y: 0.0, radius: self.radius_m },
+                shape: WallShape::CylinderInside {
+                    center_x: 0.0,
+                    center_y: 0.0,
+                    radius: self.radius_m,
+                },
                 velocity: DVec3::ZERO,
                 params: self.ring,
             },
@@ -97,7 +112,11 @@ pub fn measure(w: &World, cell: &Cell, solid_volume: f64) -> SampleState {
         sigma_top_pa: -w.last.wall_force[TOP].z / area,
         sigma_bottom_pa: w.last.wall_force[BOTTOM].z / area,
         sigma_h_pa: sigma_h,
-        k0: if sigma_v > 0.0 { sigma_h / sigma_v } else { 0.0 },
+        k0: if sigma_v > 0.0 {
+            sigma_h / sigma_v
+        } else {
+            0.0
+        },
         coordination_number: 2.0 * w.last.pairs.touching as f64 / w.particles.len().max(1) as f64,
         unbalanced_force_ratio: w.last.unbalanced_ratio,
     }
@@ -116,11 +135,22 @@ pub struct Servo {
 
 impl Servo {
     /// Platen velocity along z (negative = compressing), m/s.
-    pub fn velocity(&self, target_pa: f64, sigma_top_pa: f64, stiffness_n_m: f64, area: f64, dt: f64) -> f64 {
+    pub fn velocity(
+        &self,
+        target_pa: f64,
+        sigma_top_pa: f64,
+        stiffness_n_m: f64,
+        area: f64,
+        dt: f64,
+    ) -> f64 {
         let err = target_pa - sigma_top_pa;
         // I ∝ ε̇ / √σ: above the target the sample may relax faster at the same inertial number.
         let limit = self.max_speed * (sigma_top_pa / target_pa).max(1.0).sqrt();
-        let v = if stiffness_n_m > 0.0 { self.gain * err * area / (stiffness_n_m * dt) } else { limit * err.signum() };
+        let v = if stiffness_n_m > 0.0 {
+            self.gain * err * area / (stiffness_n_m * dt)
+        } else {
+            limit * err.signum()
+        };
         -v.clamp(-limit, limit)
     }
 }
@@ -148,7 +178,9 @@ pub enum StageError {
         unbalanced: f64,
     },
     /// A particle left the cell.
-    #[error("particle id {id} left the cell at step {step} (position {pos:?} m): the time step or the servo speed is probably too large")]
+    #[error(
+        "particle id {id} left the cell at step {step} (position {pos:?} m): the time step or the servo speed is probably too large"
+    )]
     Escaped {
         /// Particle id.
         id: u64,
@@ -207,15 +239,24 @@ pub fn run_stage(
     let mut steps = 0usize;
     loop {
         let sigma_top = -w.last.wall_force[TOP].z / area;
-        let vz = ctl.servo.velocity(target_pa, sigma_top, w.last.wall_stiffness[TOP], area, dt);
+        let vz = ctl
+            .servo
+            .velocity(target_pa, sigma_top, w.last.wall_stiffness[TOP], area, dt);
         w.walls[TOP].velocity = DVec3::new(0.0, 0.0, vz);
         w.step()?;
         steps += 1;
         if steps % ctl.check_interval == 0 {
             let state = measure(w, cell, solid_volume);
             check_inside(w, cell)?;
-            progress(&StageProgress { stage, target_pa, steps, state }).map_err(StageError::Stopped)?;
-            let ok_stress = ((state.sigma_top_pa - target_pa) / target_pa).abs() < ctl.stress_tolerance;
+            progress(&StageProgress {
+                stage,
+                target_pa,
+                steps,
+                state,
+            })
+            .map_err(StageError::Stopped)?;
+            let ok_stress =
+                ((state.sigma_top_pa - target_pa) / target_pa).abs() < ctl.stress_tolerance;
             if ok_stress && state.unbalanced_force_ratio < ctl.equilibrium_tolerance {
                 w.walls[TOP].velocity = DVec3::ZERO;
                 return Ok(steps);
@@ -240,9 +281,16 @@ pub fn check_inside(w: &World, cell: &Cell) -> Result<(), StageError> {
     for k in 0..p.len() {
         let x = p.pos[k];
         let r = p.radius[k];
-        let out = x.z < -r || x.z > top + r || (x.x * x.x + x.y * x.y).sqrt() > cell.radius_m + r || !x.is_finite();
+        let out = x.z < -r
+            || x.z > top + r
+            || (x.x * x.x + x.y * x.y).sqrt() > cell.radius_m + r
+            || !x.is_finite();
         if out {
-            return Err(StageError::Escaped { id: p.id[k], step: w.step, pos: x.to_array() });
+            return Err(StageError::Escaped {
+                id: p.id[k],
+                step: w.step,
+                pos: x.to_array(),
+            });
         }
     }
     Ok(())
@@ -261,5 +309,10 @@ pub fn max_platen_speed(i_max: f64, h: f64, d: f64, rho: f64, sigma: f64) -> f64
 
 /// Builds solver parameters.
 pub fn solver_parameters(dt: f64, gravity: f64, local_damping: f64, skin: f64) -> SolverParameters {
-    SolverParameters { dt, gravity: DVec3::new(0.0, 0.0, -gravity), local_damping, skin }
+    SolverParameters {
+        dt,
+        gravity: DVec3::new(0.0, 0.0, -gravity),
+        local_damping,
+        skin,
+    }
 }

@@ -3,8 +3,8 @@
 //!
 //! 1. Diameters are drawn from the grading (mass-weighted, seeded).
 //! 2. The cell is sized so that the grains at the target void ratio fill it to the chosen height.
-//! 3. The grains are placed at random without overlap at 80 % of their size (random sequential
-//!    insertion), then grown to full size in the fixed cell with friction `μ_prep`.
+//! 3. The grains are placed at random without overlap at the size that fills a quarter of the cell (random
+//!    sequential insertion, at most 80 % of their size), then grown to full size in the fixed cell with friction `μ_prep`.
 //! 4. The top platen is servo-controlled to the seating stress (the first stage), still with
 //!    `μ_prep`; then the true friction is restored and the sample re-equilibrated.
 //!
@@ -18,13 +18,28 @@ use crate::math::DVec3;
 use rand::{Rng, RngExt};
 use std::f64::consts::PI;
 
+/// Solid fraction at which grains are placed before they grow.
+pub const PLACEMENT_SOLID_FRACTION: f64 = 0.25;
+
 /// Grain placement: random sequential insertion in a cylinder of radius `cell_r` and height
 /// `height` (m) of spheres with radii `radii` (m), largest first. Returns centres, m.
-pub fn random_placement<R: Rng + ?Sized>(radii: &[f64], cell_r: f64, height: f64, rng: &mut R) -> Result<Vec<DVec3>, String> {
+pub fn random_placement<R: Rng + ?Sized>(
+    radii: &[f64],
+    cell_r: f64,
+    height: f64,
+    rng: &mut R,
+) -> Result<Vec<DVec3>, String> {
     let r_max = radii.iter().cloned().fold(0.0, f64::max);
     let cell = 2.0 * r_max;
-    let key = |x: DVec3| [(x.x / cell).floor() as i64, (x.y / cell).floor() as i64, (x.z / cell).floor() as i64];
-    let mut grid: std::collections::HashMap<[i64; 3], Vec<usize>> = std::collections::HashMap::new();
+    let key = |x: DVec3| {
+        [
+            (x.x / cell).floor() as i64,
+            (x.y / cell).floor() as i64,
+            (x.z / cell).floor() as i64,
+        ]
+    };
+    let mut grid: std::collections::HashMap<[i64; 3], Vec<usize>> =
+        std::collections::HashMap::new();
     let mut pos: Vec<DVec3> = Vec::with_capacity(radii.len());
     for (k, &r) in radii.iter().enumerate() {
         let mut placed = false;
@@ -59,7 +74,10 @@ pub fn random_placement<R: Rng + ?Sized>(radii: &[f64], cell_r: f64, height: f64
             }
         }
         if !placed {
-            return Err(format!("could not place grain {k} of {} without overlap: the cell is too small", radii.len()));
+            return Err(format!(
+                "could not place grain {k} of {} without overlap: the cell is too small",
+                radii.len()
+            ));
         }
     }
     Ok(pos)
@@ -145,21 +163,36 @@ pub fn height_at_void_ratio(vs: f64, e: f64, r: f64) -> f64 {
 }
 
 /// Prepares a sample. `progress` sees the seating stages (stage number 0).
-pub fn prepare(plan: &PreparationPlan, progress: &mut dyn FnMut(&StageProgress) -> Result<(), String>) -> Result<Prepared, StageError> {
-    const START_SCALE: f64 = 0.8;
-    const PREPARATION_SPEEDUP: f64 = 10.0;
+pub fn prepare(
+    plan: &PreparationPlan,
+    progress: &mut dyn FnMut(&StageProgress) -> Result<(), String>,
+) -> Result<Prepared, StageError> {
+    // Grains are placed at the size that fills a quarter of the cell (random insertion jams
+    // near 0.38 and slows down well before), at most 80 % of their true size.
+    let start_scale = (PLACEMENT_SOLID_FRACTION * (1.0 + plan.target_void_ratio))
+        .cbrt()
+        .min(0.8);
+    const PREPARATION_SPEEDUP: f64 = 50.0;
+    // Frictionless packings are marginally stable and take very long to settle; this floor keeps
+    // the densest attempt quick at a void ratio within about 0.01 of the frictionless one.
+    const MIN_PREPARATION_FRICTION: f64 = 0.02;
     let radii: Vec<f64> = plan.diameters.iter().map(|d| 0.5 * d).collect();
     let mut order: Vec<usize> = (0..radii.len()).collect();
     order.sort_by(|&a, &b| radii[b].total_cmp(&radii[a]));
     let sorted: Vec<f64> = order.iter().map(|&k| radii[k]).collect();
-    let vs: f64 = sorted.iter().map(|&r| crate::dem::particles::sphere_volume(r)).sum();
+    let vs: f64 = sorted
+        .iter()
+        .map(|&r| crate::dem::particles::sphere_volume(r))
+        .sum();
     let h = height_at_void_ratio(vs, plan.target_void_ratio, plan.cell.radius_m);
-    let small: Vec<f64> = sorted.iter().map(|r| r * START_SCALE).collect();
+    let small: Vec<f64> = sorted.iter().map(|r| r * start_scale).collect();
     let mut rng = crate::math::stream(plan.seed, 0, 0x9ac);
-    let pos = random_placement(&small, plan.cell.radius_m, h, &mut rng)
-        .map_err(StageError::Stopped)?;
+    let pos =
+        random_placement(&small, plan.cell.radius_m, h, &mut rng).map_err(StageError::Stopped)?;
 
-    let attempt = |mu: f64, progress: &mut dyn FnMut(&StageProgress) -> Result<(), String>| -> Result<(World, f64, u64), StageError> {
+    let attempt = |mu: f64,
+                   progress: &mut dyn FnMut(&StageProgress) -> Result<(), String>|
+     -> Result<(World, f64, u64), StageError> {
         let mut p = ParticleSet::default();
         for (x, &r) in pos.iter().zip(&sorted) {
             p.push(*x, r, plan.density);
@@ -184,11 +217,23 @@ pub fn prepare(plan: &PreparationPlan, progress: &mut dyn FnMut(&StageProgress) 
         let mut servo = plan.control.servo;
         servo.max_speed *= PREPARATION_SPEEDUP;
         let area = plan.cell.area();
-        grow_radii(&mut w, &sorted, START_SCALE, plan.growth_steps, &mut |w: &mut World| {
-            let sigma_top = -w.last.wall_force[TOP].z / area;
-            let vz = servo.velocity(plan.seating_pa, sigma_top, w.last.wall_stiffness[TOP], area, w.solver.dt);
-            w.walls[TOP].velocity = DVec3::new(0.0, 0.0, vz);
-        })?;
+        grow_radii(
+            &mut w,
+            &sorted,
+            start_scale,
+            plan.growth_steps,
+            &mut |w: &mut World| {
+                let sigma_top = -w.last.wall_force[TOP].z / area;
+                let vz = servo.velocity(
+                    plan.seating_pa,
+                    sigma_top,
+                    w.last.wall_stiffness[TOP],
+                    area,
+                    w.solver.dt,
+                );
+                w.walls[TOP].velocity = DVec3::new(0.0, 0.0, vz);
+            },
+        )?;
         w.solver.gravity = g;
         // The growth is fast and not a measurement: its kinetic energy (spin above all, which
         // frictionless grains could not lose again) is removed before seating.
@@ -198,19 +243,31 @@ pub fn prepare(plan: &PreparationPlan, progress: &mut dyn FnMut(&StageProgress) 
             wall.params = real.params;
         }
         let mut steps = plan.growth_steps as u64;
-        steps += run_stage(&mut w, &plan.cell, vs, 0, plan.seating_pa, &plan.control, progress)? as u64;
+        // Low-friction packings settle slowly: settle loosely first, then restore the friction
+        // and settle to the full tolerance.
+        let mut rough = plan.control;
+        rough.equilibrium_tolerance *= 10.0;
+        steps += run_stage(&mut w, &plan.cell, vs, 0, plan.seating_pa, &rough, progress)? as u64;
         w.pair_params.friction = plan.friction;
         // Restoring the friction: springs of sliding contacts stay within the larger cap.
-        steps += run_stage(&mut w, &plan.cell, vs, 0, plan.seating_pa, &plan.control, progress)? as u64;
+        steps += run_stage(
+            &mut w,
+            &plan.cell,
+            vs,
+            0,
+            plan.seating_pa,
+            &plan.control,
+            progress,
+        )? as u64;
         let e = plan.cell.area() * top_height(&w) / vs - 1.0;
         Ok((w, e, steps))
     };
 
-    // Frictionless first: the densest this protocol makes, and the quickest to settle. Then
-    // bisection on [0, μ]. An attempt that cannot settle (a loose packing that keeps
+    // Nearly frictionless first: the densest this protocol makes. Then bisection on
+    // [MIN_PREPARATION_FRICTION, μ]. An attempt that cannot settle (a loose packing that keeps
     // collapsing) counts as too loose.
-    let (mut lo, mut hi) = (0.0, plan.friction);
-    let mut mu = 0.0;
+    let (mut lo, mut hi) = (MIN_PREPARATION_FRICTION.min(plan.friction), plan.friction);
+    let mut mu = lo;
     let mut best: Option<(World, f64, f64)> = None;
     let mut tried = Vec::new();
     let mut steps = 0;
@@ -219,7 +276,10 @@ pub fn prepare(plan: &PreparationPlan, progress: &mut dyn FnMut(&StageProgress) 
             Ok((w, e, s)) => {
                 steps += s;
                 let err = (e - plan.target_void_ratio).abs();
-                if best.as_ref().is_none_or(|b| err < (b.2 - plan.target_void_ratio).abs()) {
+                if best
+                    .as_ref()
+                    .is_none_or(|b| err < (b.2 - plan.target_void_ratio).abs())
+                {
                     best = Some((w, mu, e));
                 }
                 e
@@ -232,7 +292,7 @@ pub fn prepare(plan: &PreparationPlan, progress: &mut dyn FnMut(&StageProgress) 
         };
         tried.push((mu, e));
         let err = (e - plan.target_void_ratio).abs();
-        if err < plan.tolerance || (mu == 0.0 && e > plan.target_void_ratio) {
+        if err < plan.tolerance || (mu == lo && e > plan.target_void_ratio && tried.len() == 1) {
             break;
         }
         // Too loose: less friction. Too dense: more.
@@ -250,5 +310,10 @@ pub fn prepare(plan: &PreparationPlan, progress: &mut dyn FnMut(&StageProgress) 
         )));
     };
     world.energy = Default::default();
-    Ok(Prepared { world, friction_used, attempts: tried, steps })
+    Ok(Prepared {
+        world,
+        friction_used,
+        attempts: tried,
+        steps,
+    })
 }

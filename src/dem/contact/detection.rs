@@ -18,7 +18,11 @@ struct Level {
 
 #[inline]
 fn cell_of(x: DVec3, cell: f64) -> [i64; 3] {
-    [(x.x / cell).floor() as i64, (x.y / cell).floor() as i64, (x.z / cell).floor() as i64]
+    [
+        (x.x / cell).floor() as i64,
+        (x.y / cell).floor() as i64,
+        (x.z / cell).floor() as i64,
+    ]
 }
 
 #[inline]
@@ -59,8 +63,13 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
             let size = (2 * counts[l].max(1)).next_power_of_two();
             let mask = (size - 1) as u64;
             let mut start = vec![0u32; size + 1];
-            let members: Vec<u32> = (0..n as u32).filter(|&i| lvl[i as usize] as usize == l).collect();
-            let keys: Vec<usize> = members.iter().map(|&i| hash(cell_of(pos[i as usize], cell), mask)).collect();
+            let members: Vec<u32> = (0..n as u32)
+                .filter(|&i| lvl[i as usize] as usize == l)
+                .collect();
+            let keys: Vec<usize> = members
+                .iter()
+                .map(|&i| hash(cell_of(pos[i as usize], cell), mask))
+                .collect();
             for &k in &keys {
                 start[k + 1] += 1;
             }
@@ -73,7 +82,12 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
                 items[fill[k] as usize] = i;
                 fill[k] += 1;
             }
-            Level { cell, mask, start, items }
+            Level {
+                cell,
+                mask,
+                start,
+                items,
+            }
         })
         .collect();
 
@@ -99,7 +113,11 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
                                     }
                                     let cut = ri + radius[j] + skin;
                                     if (xi - pos[j]).length_squared() < cut * cut {
-                                        out.push(if i < j { (i as u32, j as u32) } else { (j as u32, i as u32) });
+                                        out.push(if i < j {
+                                            (i as u32, j as u32)
+                                        } else {
+                                            (j as u32, i as u32)
+                                        });
                                     }
                                 }
                             }

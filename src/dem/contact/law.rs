@@ -15,6 +15,8 @@ pub struct ContactHistory {
     /// Reference overlap, m: the normal law acts on `δ − δ_ref` (used for fragments born
     /// overlapping; 0 for every ordinary contact).
     pub delta_ref: f64,
+    /// Tangential stiffness of the previous step, N/m (for the energy budget).
+    pub tangential_stiffness: f64,
 }
 
 /// Geometry and relative motion of one contact at the current step.
@@ -53,6 +55,10 @@ pub struct ContactForce {
     pub friction_dissipation: f64,
     /// Energy dissipated by the viscous dashpots during this step, J.
     pub viscous_dissipation: f64,
+    /// Energy the tangential spring gains in this step because its stiffness changed with the
+    /// overlap, `½ (S_t − S_t,prev) |s|²`, J: the total-displacement Mindlin spring (as in
+    /// LIGGGHTS) is not conservative, and the budget counts this as work done on the contact.
+    pub stiffening_work: f64,
 }
 
 /// Computes the force of one contact and advances its history by `dt` (s).
@@ -82,7 +88,13 @@ pub fn contact_force(
             let a = (k.r_eff * delta).sqrt();
             let sn = 2.0 * p.e_star * a;
             let fn_el = (2.0 / 3.0) * sn * delta;
-            (fn_el, sn, 8.0 * p.g_star * a, 0.4 * fn_el * delta, 2.0 * (5.0f64 / 6.0).sqrt())
+            (
+                fn_el,
+                sn,
+                8.0 * p.g_star * a,
+                0.4 * fn_el * delta,
+                2.0 * (5.0f64 / 6.0).sqrt(),
+            )
         }
         ContactModel::Linear { kn, ks } => (kn * delta, kn, ks, 0.5 * kn * delta * delta, 2.0),
     };
@@ -102,19 +114,32 @@ pub fn contact_force(
     if l_new > 0.0 {
         s *= l_old / l_new;
     }
+    let s_rot = s;
+    let stiffening = 0.5 * (st - h.tangential_stiffness) * s_rot.length_squared();
+    h.tangential_stiffness = st;
     s += vt * dt;
-    let ft_el = -st * s;
+    // Coulomb on the whole trial force (spring and dashpot), as LIGGGHTS does.
+    let ft_trial = -st * s - gamma_t * vt;
     let ft_max = p.friction * fn_total;
-    let ft_el_len = ft_el.length();
-    let ft = if ft_el_len > ft_max {
-        let s_len = s.length();
-        let ratio = if ft_el_len > 0.0 { ft_max / ft_el_len } else { 0.0 };
-        s *= ratio;
-        fric += ft_max * s_len * (1.0 - ratio);
-        -st * s
+    let trial_len = ft_trial.length();
+    let ft = if trial_len > ft_max {
+        let ft = if trial_len > 0.0 {
+            ft_trial * (ft_max / trial_len)
+        } else {
+            DVec3::ZERO
+        };
+        // The spring keeps what the capped force leaves after the dashpot.
+        s = if st > 0.0 {
+            -(ft + gamma_t * vt) / st
+        } else {
+            DVec3::ZERO
+        };
+        // Energy: work of the contact on the slip minus the change of the stored spring energy.
+        fric += -ft.dot(vt) * dt - 0.5 * st * (s.length_squared() - s_rot.length_squared());
+        ft
     } else {
         visc += gamma_t * vt.length_squared() * dt;
-        ft_el - gamma_t * vt
+        ft_trial
     };
     h.shear = s;
     let mut e_el = e_n + 0.5 * st * s.length_squared();
@@ -151,6 +176,7 @@ pub fn contact_force(
         elastic_energy: e_el,
         friction_dissipation: fric,
         viscous_dissipation: visc,
+        stiffening_work: stiffening,
     }
 }
 
@@ -160,7 +186,10 @@ mod tests {
     use crate::dem::materials::Material;
 
     fn params(model: ContactModel, mu: f64, e: f64) -> PairParameters {
-        let m = Material { youngs_modulus_pa: 1e8, poisson_ratio: 0.25 };
+        let m = Material {
+            youngs_modulus_pa: 1e8,
+            poisson_ratio: 0.25,
+        };
         PairParameters::new(model, &m, &m, mu, e, 0.0)
     }
 
@@ -182,7 +211,11 @@ mod tests {
         let f = contact_force(&p, &kin(1e-6, DVec3::ZERO), &mut h, 1e-6);
         let expect = 4.0 / 3.0 * p.e_star * (0.25e-3f64).sqrt() * (1e-6f64).powf(1.5);
         assert!((f.normal_force - expect).abs() < 1e-12 * expect);
-        assert!((f.elastic_energy - 8.0 / 15.0 * p.e_star * (0.25e-3f64).sqrt() * (1e-6f64).powf(2.5)).abs() < 1e-20);
+        assert!(
+            (f.elastic_energy - 8.0 / 15.0 * p.e_star * (0.25e-3f64).sqrt() * (1e-6f64).powf(2.5))
+                .abs()
+                < 1e-20
+        );
     }
 
     #[test]
@@ -201,8 +234,14 @@ mod tests {
     #[test]
     fn reference_overlap_removes_the_force() {
         let p = params(ContactModel::Linear { kn: 1e5, ks: 1e5 }, 0.5, 0.5);
-        let mut h = ContactHistory { delta_ref: 2e-6, ..Default::default() };
-        assert_eq!(contact_force(&p, &kin(1e-6, DVec3::ZERO), &mut h, 1e-6).normal_force, 0.0);
+        let mut h = ContactHistory {
+            delta_ref: 2e-6,
+            ..Default::default()
+        };
+        assert_eq!(
+            contact_force(&p, &kin(1e-6, DVec3::ZERO), &mut h, 1e-6).normal_force,
+            0.0
+        );
         h.delta_ref = 0.5e-6;
         let f = contact_force(&p, &kin(1e-6, DVec3::ZERO), &mut h, 1e-6);
         assert!((f.normal_force - 1e5 * 0.5e-6).abs() < 1e-12);

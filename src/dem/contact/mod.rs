@@ -23,6 +23,8 @@ pub struct PairTotals {
     pub friction_j: f64,
     /// Viscous dissipation in this step, J.
     pub viscous_j: f64,
+    /// Work of the tangential stiffness change in this step, J (see `ContactForce::stiffening_work`).
+    pub stiffening_j: f64,
     /// Sum of contact force magnitudes, N.
     pub force_sum_n: f64,
     /// Pairs with positive overlap.
@@ -34,6 +36,7 @@ impl PairTotals {
         self.elastic_j += o.elastic_j;
         self.friction_j += o.friction_j;
         self.viscous_j += o.viscous_j;
+        self.stiffening_j += o.stiffening_j;
         self.force_sum_n += o.force_sum_n;
         self.touching += o.touching;
     }
@@ -78,7 +81,10 @@ const J_BIT: u32 = 1 << 31;
 impl ContactSet {
     /// An empty list with the given skin (m).
     pub fn new(skin: f64) -> Self {
-        ContactSet { skin, ..Default::default() }
+        ContactSet {
+            skin,
+            ..Default::default()
+        }
     }
 
     /// True when some particle has moved more than half the skin since the last rebuild,
@@ -118,7 +124,9 @@ impl ContactSet {
             .map(|&(a, b)| {
                 let (ia, ib) = (ids[a as usize], ids[b as usize]);
                 let key = (ia.min(ib), ia.max(ib));
-                kept.binary_search_by_key(&key, |e| e.0).map(|k| kept[k].1).unwrap_or_default()
+                kept.binary_search_by_key(&key, |e| e.0)
+                    .map(|k| kept[k].1)
+                    .unwrap_or_default()
             })
             .collect();
         self.i = pairs.iter().map(|p| p.0).collect();
@@ -170,7 +178,12 @@ impl ContactSet {
 
     /// The pair force stage: evaluates every candidate pair, stores its force and torques,
     /// and returns the step's totals (summed in a fixed order).
-    pub fn compute_forces(&mut self, p: &ParticleSet, params: &PairParameters, dt: f64) -> PairTotals {
+    pub fn compute_forces(
+        &mut self,
+        p: &ParticleSet,
+        params: &PairParameters,
+        dt: f64,
+    ) -> PairTotals {
         let (pi, pj) = (&self.i, &self.j);
         self.history
             .par_chunks_mut(PAIR_CHUNK)
@@ -195,6 +208,7 @@ impl ContactSet {
                         t.elastic_j += f.elastic_energy;
                         t.friction_j += f.friction_dissipation;
                         t.viscous_j += f.viscous_dissipation;
+                        t.stiffening_j += f.stiffening_work;
                         t.force_sum_n += f.force.length();
                     }
                 }
@@ -208,7 +222,10 @@ impl ContactSet {
     /// Sums the pair forces and torques acting on particle `k`, in pair order.
     #[inline]
     pub fn gather(&self, k: usize) -> (DVec3, DVec3) {
-        let (a, b) = (self.adjacency_start[k] as usize, self.adjacency_start[k + 1] as usize);
+        let (a, b) = (
+            self.adjacency_start[k] as usize,
+            self.adjacency_start[k + 1] as usize,
+        );
         let mut f = DVec3::ZERO;
         let mut t = DVec3::ZERO;
         for &e in &self.adjacency[a..b] {
@@ -226,8 +243,13 @@ impl ContactSet {
 
     /// Pair indices touching particle `k`, with `true` where `k` is the pair's second particle.
     pub fn pairs_of(&self, k: usize) -> impl Iterator<Item = (usize, bool)> + '_ {
-        let (a, b) = (self.adjacency_start[k] as usize, self.adjacency_start[k + 1] as usize);
-        self.adjacency[a..b].iter().map(|&e| ((e & !J_BIT) as usize, e & J_BIT != 0))
+        let (a, b) = (
+            self.adjacency_start[k] as usize,
+            self.adjacency_start[k + 1] as usize,
+        );
+        self.adjacency[a..b]
+            .iter()
+            .map(|&e| ((e & !J_BIT) as usize, e & J_BIT != 0))
     }
 }
 
@@ -239,7 +261,12 @@ pub fn pair_geometry(xa: DVec3, ra: f64, xb: DVec3, rb: f64) -> (DVec3, f64, DVe
     let dist = d.length();
     let n = if dist > 0.0 { d / dist } else { DVec3::Z };
     let overlap = ra + rb - dist;
-    (n, overlap, -n * (ra - 0.5 * overlap), n * (rb - 0.5 * overlap))
+    (
+        n,
+        overlap,
+        -n * (ra - 0.5 * overlap),
+        n * (rb - 0.5 * overlap),
+    )
 }
 
 /// Force law for pair (a, b): returns the force result and the two branch vectors.

@@ -1,0 +1,89 @@
+//! Geometry of packings: solid fraction of a region.
+
+use crate::math::DVec3;
+use std::collections::HashMap;
+
+/// Solid fraction inside the vertical cylinder of radius `region_r` about the z axis between
+/// `z_lo` and `z_hi` (m), estimated on a regular grid of about `points` sample points
+/// (deterministic; error about `1/√points` of the fraction at worst, much less in practice
+/// because the grid is regular).
+pub fn solid_fraction_in_cylinder(
+    pos: &[DVec3],
+    radius: &[f64],
+    region_r: f64,
+    z_lo: f64,
+    z_hi: f64,
+    points: usize,
+) -> f64 {
+    let r_max = radius.iter().cloned().fold(0.0, f64::max);
+    let cell = 2.0 * r_max;
+    let key = |x: DVec3| {
+        [
+            (x.x / cell).floor() as i64,
+            (x.y / cell).floor() as i64,
+            (x.z / cell).floor() as i64,
+        ]
+    };
+    let mut grid: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
+    for (k, &x) in pos.iter().enumerate() {
+        grid.entry(key(x)).or_default().push(k);
+    }
+    let vol = (2.0 * region_r) * (2.0 * region_r) * (z_hi - z_lo);
+    let h = (vol / points as f64).cbrt();
+    let (nx, nz) = (
+        (2.0 * region_r / h).ceil() as i64,
+        ((z_hi - z_lo) / h).ceil() as i64,
+    );
+    let (mut inside, mut solid) = (0usize, 0usize);
+    for i in 0..nx {
+        for j in 0..nx {
+            for k in 0..nz {
+                let p = DVec3::new(
+                    -region_r + (i as f64 + 0.5) * h,
+                    -region_r + (j as f64 + 0.5) * h,
+                    z_lo + (k as f64 + 0.5) * h,
+                );
+                if p.x * p.x + p.y * p.y > region_r * region_r || p.z > z_hi {
+                    continue;
+                }
+                inside += 1;
+                let c = key(p);
+                let hit = (-1..=1).any(|dx| {
+                    (-1..=1).any(|dy| {
+                        (-1..=1).any(|dz| {
+                            grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz])
+                                .is_some_and(|l| {
+                                    l.iter().any(|&q| {
+                                        (pos[q] - p).length_squared() < radius[q] * radius[q]
+                                    })
+                                })
+                        })
+                    })
+                });
+                solid += hit as usize;
+            }
+        }
+    }
+    solid as f64 / inside.max(1) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn simple_cubic_lattice_fraction() {
+        // Simple cubic packing of touching spheres: π/6.
+        let (mut pos, mut rad) = (Vec::new(), Vec::new());
+        for i in -10..10 {
+            for j in -10..10 {
+                for k in 0..20 {
+                    pos.push(DVec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5));
+                    rad.push(0.5);
+                }
+            }
+        }
+        let phi = solid_fraction_in_cylinder(&pos, &rad, 6.0, 4.0, 16.0, 200_000);
+        assert!((phi - std::f64::consts::PI / 6.0).abs() < 0.005, "{phi}");
+    }
+}

@@ -1,0 +1,194 @@
+//! The command line: exit codes, error messages and the files a run writes.
+
+use std::path::Path;
+use std::process::Command;
+
+fn grainbreak() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_grainbreak"))
+}
+
+fn run_ok(args: &[&str]) -> String {
+    let out = grainbreak().args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn run_err(args: &[&str]) -> (i32, String) {
+    let out = grainbreak().args(args).output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn example_is_a_valid_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("example.toml");
+    std::fs::write(&p, run_ok(&["example"])).unwrap();
+    let check = run_ok(&["check", p.to_str().unwrap()]);
+    assert!(check.contains("# time step:"), "{check}");
+    assert!(
+        check.contains("youngs_modulus_pa = 70000000000.0"),
+        "{check}"
+    );
+}
+
+#[test]
+fn bad_input_exits_2_and_names_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        (
+            "[material]\npoisson_ratio = 0.6\n",
+            "material.poisson_ratio = 0.6",
+        ),
+        (
+            "[solver]\ntime_step_safety = 2\n",
+            "solver.time_step_safety = 2",
+        ),
+        ("[sample]\nn_particles = 0\n", "sample.n_particles"),
+        (
+            "[cell]\nwall_frction = 0.1\n",
+            "unknown field `wall_frction`",
+        ),
+        (
+            "[sample.grading]\nkind = \"file\"\nfile = \"missing.csv\"\n",
+            "missing.csv",
+        ),
+        (
+            "[loading]\nstages_pa = [1e5, -1]\n",
+            "loading.stages_pa[1] = -1",
+        ),
+    ];
+    for (k, (text, expect)) in cases.iter().enumerate() {
+        let p = dir.path().join(format!("bad{k}.toml"));
+        std::fs::write(&p, text).unwrap();
+        let (code, err) = run_err(&["check", p.to_str().unwrap()]);
+        assert_eq!(code, 2, "{text}: {err}");
+        assert!(
+            err.contains(expect),
+            "{text}: expected `{expect}` in `{err}`"
+        );
+        let (code, _) = run_err(&[
+            "run",
+            p.to_str().unwrap(),
+            "--out",
+            dir.path().join(format!("out{k}")).to_str().unwrap(),
+        ]);
+        assert_eq!(code, 2);
+        assert!(
+            !dir.path().join(format!("out{k}")).exists(),
+            "a rejected config must not create its output folder"
+        );
+    }
+    let packing = dir.path().join("p.csv");
+    std::fs::write(
+        &packing,
+        "x,y,z,radius\n0,0,0.001,0.0005\n0,0,nan?,0.0005\n",
+    )
+    .unwrap();
+    let (code, err) = run_err(&[
+        "run",
+        "--packing",
+        packing.to_str().unwrap(),
+        "--out",
+        dir.path().join("o").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("p.csv:3") && err.contains("column `z`"),
+        "{err}"
+    );
+    let (code, err) = run_err(&["bench", "--steps", "0"]);
+    assert_eq!(code, 2, "{err}");
+    let (code, _) = run_err(&["run", "--threads", "many"]);
+    assert_eq!(code, 2);
+}
+
+/// A small run writes every file of the contract.
+#[test]
+fn small_run_writes_the_contract() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("small.toml");
+    std::fs::write(&cfg, "[sample]\nn_particles = 200\ninitial_void_ratio = 0.75\npreparation_attempts = 1\n[loading]\nstages_pa = [1e5, 4e5, 2e5]\n").unwrap();
+    let out = dir.path().join("run");
+    run_ok(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--threads",
+        "2",
+    ]);
+    for f in [
+        "config.toml",
+        "summary.json",
+        "compression.csv",
+        "energy.csv",
+        "packing_initial.csv",
+        "packing_final.csv",
+        "particles.pvd",
+        "contacts.pvd",
+        "plots/compression.png",
+        "plots/compression.svg",
+        "vtk/particles_0000.vtu",
+        "vtk/contacts_0002.vtu",
+    ] {
+        let p = out.join(f);
+        assert!(
+            p.exists() && std::fs::metadata(&p).unwrap().len() > 0,
+            "{f} missing or empty"
+        );
+    }
+    let comp = std::fs::read_to_string(out.join("compression.csv")).unwrap();
+    let header = comp.lines().next().unwrap();
+    for col in "stage,step,sigma_v_pa,sigma_top_pa,sigma_bottom_pa,sigma_h_pa,void_ratio,axial_strain,k0,coordination_number,n_particles,n_crushed,unbalanced_force_ratio,inertial_number".split(',') {
+        assert!(header.split(',').any(|h| h == col), "compression.csv lacks {col}");
+    }
+    assert_eq!(comp.lines().count(), 4, "one row per stage");
+    let energy = std::fs::read_to_string(out.join("energy.csv")).unwrap();
+    for col in "stage,step,boundary_work_j,elastic_j,kinetic_j,friction_j,viscous_j,local_damping_j,replacement_j,residual_j".split(',') {
+        assert!(energy.lines().next().unwrap().split(',').any(|h| h == col), "energy.csv lacks {col}");
+    }
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    for key in [
+        "version",
+        "seed",
+        "threads",
+        "n_particles_initial",
+        "n_particles_final",
+        "initial_void_ratio",
+        "final_void_ratio",
+        "max_stress_pa",
+        "steps",
+        "wall_seconds",
+        "particle_steps_per_second",
+        "solver",
+    ] {
+        assert!(!s[key].is_null(), "summary.json lacks {key}");
+    }
+    assert_eq!(s["n_particles_initial"], 200);
+    assert_eq!(s["threads"], 2);
+    // The resolved config is a complete, valid config that reproduces the run's settings.
+    let resolved = out.join("config.toml");
+    run_ok(&["check", resolved.to_str().unwrap()]);
+    let png = std::fs::read(out.join("plots/compression.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    // The final packing is a valid packing input.
+    let again = dir.path().join("again");
+    std::fs::write(&cfg, "[loading]\nstages_pa = [1e5]\n").unwrap();
+    run_ok(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--packing",
+        out.join("packing_final.csv").to_str().unwrap(),
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    assert!(Path::new(&again.join("compression.csv")).exists());
+}

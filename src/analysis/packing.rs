@@ -4,9 +4,8 @@ use crate::math::DVec3;
 use std::collections::HashMap;
 
 /// Solid fraction inside the vertical cylinder of radius `region_r` about the z axis between
-/// `z_lo` and `z_hi` (m), estimated on a regular grid of about `points` sample points
-/// (deterministic; error about `1/√points` of the fraction at worst, much less in practice
-/// because the grid is regular).
+/// `z_lo` and `z_hi` (m), estimated from `points` quasi-random sample points in the region's
+/// bounding box (deterministic; error well below `1/√points`).
 pub fn solid_fraction_in_cylinder(
     pos: &[DVec3],
     radius: &[f64],
@@ -28,41 +27,34 @@ pub fn solid_fraction_in_cylinder(
     for (k, &x) in pos.iter().enumerate() {
         grid.entry(key(x)).or_default().push(k);
     }
-    let vol = (2.0 * region_r) * (2.0 * region_r) * (z_hi - z_lo);
-    let h = (vol / points as f64).cbrt();
-    let (nx, nz) = (
-        (2.0 * region_r / h).ceil() as i64,
-        ((z_hi - z_lo) / h).ceil() as i64,
-    );
+    // Quasi-random (R3 sequence) sample points: no aliasing with lattice-like packings.
+    let g = 1.220_744_084_605_759_5_f64;
+    let alpha = [1.0 / g, 1.0 / (g * g), 1.0 / (g * g * g)];
     let (mut inside, mut solid) = (0usize, 0usize);
-    for i in 0..nx {
-        for j in 0..nx {
-            for k in 0..nz {
-                let p = DVec3::new(
-                    -region_r + (i as f64 + 0.5) * h,
-                    -region_r + (j as f64 + 0.5) * h,
-                    z_lo + (k as f64 + 0.5) * h,
-                );
-                if p.x * p.x + p.y * p.y > region_r * region_r || p.z > z_hi {
-                    continue;
-                }
-                inside += 1;
-                let c = key(p);
-                let hit = (-1..=1).any(|dx| {
-                    (-1..=1).any(|dy| {
-                        (-1..=1).any(|dz| {
-                            grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz])
-                                .is_some_and(|l| {
-                                    l.iter().any(|&q| {
-                                        (pos[q] - p).length_squared() < radius[q] * radius[q]
-                                    })
-                                })
-                        })
-                    })
-                });
-                solid += hit as usize;
-            }
+    for n in 0..points {
+        let u: Vec<f64> = alpha.iter().map(|a| (0.5 + a * n as f64).fract()).collect();
+        let p = DVec3::new(
+            region_r * (2.0 * u[0] - 1.0),
+            region_r * (2.0 * u[1] - 1.0),
+            z_lo + (z_hi - z_lo) * u[2],
+        );
+        if p.x * p.x + p.y * p.y > region_r * region_r {
+            continue;
         }
+        inside += 1;
+        let c = key(p);
+        let hit = (-1..=1).any(|dx| {
+            (-1..=1).any(|dy| {
+                (-1..=1).any(|dz| {
+                    grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz])
+                        .is_some_and(|l| {
+                            l.iter()
+                                .any(|&q| (pos[q] - p).length_squared() < radius[q] * radius[q])
+                        })
+                })
+            })
+        });
+        solid += hit as usize;
     }
     solid as f64 / inside.max(1) as f64
 }

@@ -75,7 +75,7 @@ pub fn run(
             p.state.unbalanced_force_ratio
         );
         checks += 1;
-        if plain && checks % 50 == 0 {
+        if plain && checks.is_multiple_of(50) {
             eprintln!("{msg}");
         }
         b.set_message(msg);
@@ -101,7 +101,7 @@ pub fn run(
             p.state.unbalanced_force_ratio
         );
         checks += 1;
-        if plain && checks % 50 == 0 {
+        if plain && checks.is_multiple_of(50) {
             eprintln!("stage {}: {msg}", p.stage);
         }
         b.set_message(msg);

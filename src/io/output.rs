@@ -188,10 +188,10 @@ impl RunOutput {
         };
         let (load, unload) = self.records.split_at((k_peak + 1).min(self.records.len()));
         let mut unload_pts = pts(unload);
-        if let Some(last) = load.last() {
-            if !unload_pts.is_empty() {
-                unload_pts.insert(0, (last.state.sigma_v_pa, last.state.void_ratio));
-            }
+        if let Some(last) = load.last()
+            && !unload_pts.is_empty()
+        {
+            unload_pts.insert(0, (last.state.sigma_v_pa, last.state.void_ratio));
         }
         plot::compression_curve(
             &self.dir.join("plots").join("compression"),

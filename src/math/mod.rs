@@ -100,15 +100,13 @@ fn jacobi_eigen(t: &Sym3) -> ([f64; 3], [DVec3; 3]) {
                 let tt = if theta == 0.0 { 1.0 } else { tt };
                 let c = 1.0 / (tt * tt + 1.0).sqrt();
                 let s = tt * c;
-                for k in 0..3 {
-                    let akp = a[k][p];
-                    let akq = a[k][q];
-                    a[k][p] = c * akp - s * akq;
-                    a[k][q] = s * akp + c * akq;
+                for row in a.iter_mut() {
+                    let (akp, akq) = (row[p], row[q]);
+                    row[p] = c * akp - s * akq;
+                    row[q] = s * akp + c * akq;
                 }
-                for k in 0..3 {
-                    let apk = a[p][k];
-                    let aqk = a[q][k];
+                let (rp, rq) = (a[p], a[q]);
+                for (k, (&apk, &aqk)) in rp.iter().zip(&rq).enumerate() {
                     a[p][k] = c * apk - s * aqk;
                     a[q][k] = s * apk + c * aqk;
                 }
@@ -132,6 +130,18 @@ fn jacobi_eigen(t: &Sym3) -> ([f64; 3], [DVec3; 3]) {
 pub fn any_perpendicular(n: DVec3) -> DVec3 {
     let helper = if n.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
     n.cross(helper).normalize()
+}
+
+/// A random stream keyed by (run seed, key, purpose): the same triple always gives the same
+/// numbers, whatever the thread count or the order in which streams are made.
+pub fn stream(seed: u64, key: u64, purpose: u64) -> rand_chacha::ChaCha8Rng {
+    use rand::SeedableRng;
+    let mut s = [0u8; 32];
+    s[..8].copy_from_slice(&seed.to_le_bytes());
+    s[8..16].copy_from_slice(&key.to_le_bytes());
+    s[16..24].copy_from_slice(&purpose.to_le_bytes());
+    s[24..].copy_from_slice(b"grnbreak");
+    rand_chacha::ChaCha8Rng::from_seed(s)
 }
 
 #[cfg(test)]
@@ -167,16 +177,4 @@ mod tests {
         // σ = diag(0,0,s): q = √2 s / 3
         assert!((octahedral_shear([3.0, 0.0, 0.0]) - 2f64.sqrt()).abs() < 1e-14);
     }
-}
-
-/// A random stream keyed by (run seed, key, purpose): the same triple always gives the same
-/// numbers, whatever the thread count or the order in which streams are made.
-pub fn stream(seed: u64, key: u64, purpose: u64) -> rand_chacha::ChaCha8Rng {
-    use rand::SeedableRng;
-    let mut s = [0u8; 32];
-    s[..8].copy_from_slice(&seed.to_le_bytes());
-    s[8..16].copy_from_slice(&key.to_le_bytes());
-    s[16..24].copy_from_slice(&purpose.to_le_bytes());
-    s[24..].copy_from_slice(b"grnbreak");
-    rand_chacha::ChaCha8Rng::from_seed(s)
 }

@@ -453,7 +453,7 @@ impl Config {
         match g.kind {
             GradingKind::Uniform => {
                 pos("sample.grading.d_min_m", g.d_min_m)?;
-                if !(g.d_max_m >= g.d_min_m) || !g.d_max_m.is_finite() {
+                if g.d_max_m < g.d_min_m || !g.d_max_m.is_finite() {
                     return Err(bad(
                         "sample.grading.d_max_m",
                         g.d_max_m,
@@ -503,7 +503,7 @@ impl Config {
         let l = &self.loading;
         if l.stages_pa.is_empty() {
             pos("loading.start_pa", l.start_pa)?;
-            if !(l.max_pa >= l.start_pa) || !l.max_pa.is_finite() {
+            if l.max_pa < l.start_pa || !l.max_pa.is_finite() {
                 return Err(bad(
                     "loading.max_pa",
                     l.max_pa,
@@ -641,8 +641,10 @@ mod tests {
     #[test]
     fn example_parses_to_the_default() {
         let c = Config::embedded_default();
-        let mut d = Config::default();
-        d.base_dir = PathBuf::from(".");
+        let d = Config {
+            base_dir: PathBuf::from("."),
+            ..Default::default()
+        };
         assert_eq!(c, d);
     }
 

@@ -245,7 +245,7 @@ pub fn run_stage(
         w.walls[TOP].velocity = DVec3::new(0.0, 0.0, vz);
         w.step()?;
         steps += 1;
-        if steps % ctl.check_interval == 0 {
+        if steps.is_multiple_of(ctl.check_interval) {
             let state = measure(w, cell, solid_volume);
             check_inside(w, cell)?;
             progress(&StageProgress {

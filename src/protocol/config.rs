@@ -97,7 +97,7 @@ impl Default for ContactConfig {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum GradingKind {
-    /// Diameters uniform by mass between `d_min_m` and `d_max_m`.
+    /// Mass percent passing linear in `log d` from `d_min_m` (0 %) to `d_max_m` (100 %).
     Uniform,
     /// `sieve_m` and `percent_passing` tables.
     Table,

@@ -233,6 +233,7 @@ impl World {
         self.energy.friction_j += self.last.pairs.friction_j;
         self.energy.viscous_j += self.last.pairs.viscous_j;
         self.energy.stiffening_j += self.last.pairs.stiffening_j;
+        self.energy.replacement_j += self.last.pairs.reference_j;
     }
 
     fn gather_forces(&mut self, dt: f64) -> Result<(), DemFault> {

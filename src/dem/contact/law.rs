@@ -15,6 +15,8 @@ pub struct ContactHistory {
     /// Reference overlap, m: the normal law acts on `δ − δ_ref` (used for fragments born
     /// overlapping; 0 for every ordinary contact).
     pub delta_ref: f64,
+    /// Decrease of `delta_ref` per step, m (the reference overlap falls linearly to zero).
+    pub delta_ref_step: f64,
     /// Tangential stiffness of the previous step, N/m (for the energy budget).
     pub tangential_stiffness: f64,
 }
@@ -59,6 +61,20 @@ pub struct ContactForce {
     /// overlap, `½ (S_t − S_t,prev) |s|²`, J: the total-displacement Mindlin spring (as in
     /// LIGGGHTS) is not conservative, and the budget counts this as work done on the contact.
     pub stiffening_work: f64,
+    /// Elastic energy released in this step by the decay of the reference overlap, J.
+    pub reference_work: f64,
+}
+
+/// Elastic energy of the normal spring at effective overlap `delta` (m), J (0 when `delta ≤ 0`).
+#[inline]
+pub fn normal_energy(p: &PairParameters, r_eff: f64, delta: f64) -> f64 {
+    if delta <= 0.0 {
+        return 0.0;
+    }
+    match p.model {
+        ContactModel::HertzMindlin => 8.0 / 15.0 * p.e_star * r_eff.sqrt() * delta.powf(2.5),
+        ContactModel::Linear { kn, .. } => 0.5 * kn * delta * delta,
+    }
 }
 
 /// Computes the force of one contact and advances its history by `dt` (s).
@@ -76,12 +92,23 @@ pub fn contact_force(
     dt: f64,
 ) -> ContactForce {
     let n = k.normal;
+    // A decaying reference overlap releases the elastic energy `U(δ − δ_ref,new) − U(δ − δ_ref,old)`.
+    let mut reference_work = 0.0;
+    if h.delta_ref > 0.0 {
+        let new_ref = (h.delta_ref - h.delta_ref_step).max(0.0);
+        reference_work = normal_energy(p, k.r_eff, k.overlap - new_ref) - normal_energy(p, k.r_eff, k.overlap - h.delta_ref);
+        h.delta_ref = new_ref;
+        if new_ref == 0.0 {
+            h.delta_ref_step = 0.0;
+        }
+    }
     let delta = k.overlap - h.delta_ref;
     if delta <= 0.0 {
         // Touching but inside the reference overlap (or not touching): no force, forget the spring.
         h.shear = DVec3::ZERO;
         h.rolling = DVec3::ZERO;
-        return ContactForce::default();
+        h.tangential_stiffness = 0.0;
+        return ContactForce { reference_work, ..Default::default() };
     }
     let (fn_el, sn, st, e_n, damp_factor) = match p.model {
         ContactModel::HertzMindlin => {
@@ -177,6 +204,7 @@ pub fn contact_force(
         friction_dissipation: fric,
         viscous_dissipation: visc,
         stiffening_work: stiffening,
+        reference_work,
     }
 }
 

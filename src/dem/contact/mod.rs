@@ -25,9 +25,11 @@ pub struct PairTotals {
     pub viscous_j: f64,
     /// Work of the tangential stiffness change in this step, J (see `ContactForce::stiffening_work`).
     pub stiffening_j: f64,
+    /// Energy released by decaying reference overlaps in this step, J.
+    pub reference_j: f64,
     /// Sum of contact force magnitudes, N.
     pub force_sum_n: f64,
-    /// Pairs with positive overlap.
+    /// Force-carrying pairs, not counting those whose reference overlap is still decaying.
     pub touching: usize,
 }
 
@@ -37,6 +39,7 @@ impl PairTotals {
         self.friction_j += o.friction_j;
         self.viscous_j += o.viscous_j;
         self.stiffening_j += o.stiffening_j;
+        self.reference_j += o.reference_j;
         self.force_sum_n += o.force_sum_n;
         self.touching += o.touching;
     }
@@ -69,6 +72,9 @@ pub struct ContactSet {
     pub skin: f64,
     /// Number of rebuilds so far.
     pub rebuilds: u64,
+    /// Histories to give to pairs (keyed by the two ids, smaller first) at the next rebuild:
+    /// the reference overlaps of newborn fragments.
+    pub seeded: Vec<((ParticleHandle, ParticleHandle), ContactHistory)>,
     /// Part of the skin reserved for radius growth (m): the displacement criterion uses the
     /// rest, so a caller that grows radii by at most `growth_allowance / 2` between forced
     /// rebuilds misses no pair.
@@ -115,7 +121,9 @@ impl ContactSet {
                 ((ia.min(ib), ia.max(ib)), *h)
             })
             .collect();
-        kept.par_sort_unstable_by_key(|e| e.0);
+        kept.append(&mut self.seeded);
+        kept.par_sort_by_key(|e| e.0);
+        kept.dedup_by_key(|e| e.0);
 
         let pairs = detection::find_pairs(&particles.pos, &particles.radius, self.skin);
         let ids = &particles.id;
@@ -203,8 +211,10 @@ impl ContactSet {
                     ti[k] = ca.cross(f.force) + f.rolling_torque;
                     tj[k] = cb.cross(-f.force) - f.rolling_torque;
                     fnm[k] = f.normal_force;
+                    t.reference_j += f.reference_work;
                     if f.normal_force > 0.0 || f.force != DVec3::ZERO {
-                        t.touching += 1;
+                        // Contacts of fragments still being separated are not contacts yet.
+                        t.touching += (hist[k].delta_ref == 0.0) as usize;
                         t.elastic_j += f.elastic_energy;
                         t.friction_j += f.friction_dissipation;
                         t.viscous_j += f.viscous_dissipation;

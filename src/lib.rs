@@ -13,6 +13,7 @@
 
 pub mod analysis;
 pub mod cli;
+pub mod crushing;
 pub mod dem;
 pub mod io;
 pub mod math;

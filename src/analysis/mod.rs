@@ -2,4 +2,6 @@
 
 pub mod grading;
 pub mod packing;
+pub mod statistics;
 pub mod stress;
+pub mod weibull;

@@ -11,6 +11,28 @@ use rayon::prelude::*;
 /// particle and wall contacts, and its number of force-carrying contacts. Contacts whose
 /// reference overlap is still decaying (fragments being separated) are left out.
 pub fn particle_stresses(w: &World) -> (Vec<Sym3>, Vec<u32>) {
+    let all = particle_stress_states(w);
+    (
+        all.iter().map(|s| s.stress).collect(),
+        all.iter().map(|s| s.contacts).collect(),
+    )
+}
+
+/// What the crushing criteria need of a particle.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ParticleStressState {
+    /// Love–Weber stress, Pa.
+    pub stress: Sym3,
+    /// Force-carrying contacts (walls included, decaying fragment contacts not).
+    pub contacts: u32,
+    /// Largest normal contact force, N.
+    pub max_normal_force: f64,
+    /// Sum of normal contact force magnitudes, N.
+    pub normal_force_sum: f64,
+}
+
+/// Stress, contact count and largest normal force of every particle (see [`particle_stresses`]).
+pub fn particle_stress_states(w: &World) -> Vec<ParticleStressState> {
     let p = &w.particles;
     let c = &w.contacts;
     let nw = w.walls.len();
@@ -19,6 +41,7 @@ pub fn particle_stresses(w: &World) -> (Vec<Sym3>, Vec<u32>) {
         .map(|k| {
             let mut s = Sym3::ZERO;
             let mut n = 0u32;
+            let (mut fmax, mut fsum) = (0.0f64, 0.0);
             for (pair, is_j) in c.pairs_of(k) {
                 if c.normal_force[pair] <= 0.0 || c.history[pair].delta_ref > 0.0 {
                     continue;
@@ -32,6 +55,8 @@ pub fn particle_stresses(w: &World) -> (Vec<Sym3>, Vec<u32>) {
                 };
                 s += Sym3::sym_outer(branch, f);
                 n += 1;
+                fmax = fmax.max(c.normal_force[pair]);
+                fsum += c.normal_force[pair];
             }
             for (wi, wall) in w.walls.iter().enumerate() {
                 let f = w.wall_force[k * nw + wi];
@@ -42,10 +67,18 @@ pub fn particle_stresses(w: &World) -> (Vec<Sym3>, Vec<u32>) {
                 let overlap = p.radius[k] - dist;
                 s += Sym3::sym_outer(-normal * (p.radius[k] - 0.5 * overlap), f);
                 n += 1;
+                let fn_wall = f.dot(normal).max(0.0);
+                fmax = fmax.max(fn_wall);
+                fsum += fn_wall;
             }
-            (s.scale(-1.0 / sphere_volume(p.radius[k])), n)
+            ParticleStressState {
+                stress: s.scale(-1.0 / sphere_volume(p.radius[k])),
+                contacts: n,
+                max_normal_force: fmax,
+                normal_force_sum: fsum,
+            }
         })
-        .unzip()
+        .collect()
 }
 
 /// Boundary-average stress of the sample, Pa: `−(1/V) Σ_wall contacts (x − x₀) ⊗ f`, with `f`

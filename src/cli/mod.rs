@@ -40,6 +40,26 @@ enum Command {
         /// TOML config.
         config: PathBuf,
     },
+    /// Single-grain crushing test: squeeze grains between platens, fit Weibull (or fit `--data`).
+    SingleParticle {
+        /// TOML config (its [material] and [crushing] tables); the embedded default when absent.
+        config: Option<PathBuf>,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Fit this measured `single_particle.csv` (`diameter_m,failure_force_n`) instead of running DEM.
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Grain diameters to test, m (comma-separated; default: d_ref/2, d_ref, 2 d_ref).
+        #[arg(long, value_delimiter = ',')]
+        sizes: Vec<f64>,
+        /// Grains per size.
+        #[arg(long, default_value_t = 300)]
+        per_size: usize,
+        /// Worker threads (0 = all cores).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+    },
     /// Run the shared peer benchmark problem and print its speed.
     Bench {
         /// Worker threads (0 = all cores).
@@ -121,6 +141,14 @@ pub fn main() -> i32 {
             tiles,
             json,
         } => run::bench(threads, steps, warmup, tiles, json),
+        Command::SingleParticle {
+            config,
+            out,
+            data,
+            sizes,
+            per_size,
+            threads,
+        } => run::single_particle(config, out, data, sizes, per_size, threads),
     };
     match res {
         Ok(()) => 0,

@@ -213,6 +213,21 @@ fn summary_json(
             "walls_gather": tm.walls_gather.as_secs_f64(),
         },
         "energy_final": recs.last().map(|r| r.energy),
+        "crushing": {
+            "criterion": c.crushing.criterion,
+            "tensile_measure": c.crushing.tensile_measure,
+            "pattern": c.crushing.pattern,
+            "checks": t.crusher.checks,
+        },
+        "n_crush_events": t.crusher.events.len(),
+        "n_original_grains_crushed": t.crusher.events.iter().filter(|e| e.generation == 0).count(),
+        "mass_initial_kg": t.mass_initial_kg,
+        "mass_final_kg": w.particles.total_mass(),
+        "mass_lost_kg": t.crusher.mass_lost_kg,
+        "d50_final_m": crate::analysis::grading::d50_of_spheres(&w.particles.radius.iter().map(|r| 2.0 * r).collect::<Vec<_>>()),
+        "max_replacement_energy_j": t.crusher.max_check_energy_j,
+        "total_replacement_energy_j": w.energy.replacement_j,
+        "time_step_final_s": w.solver.dt,
     })
 }
 
@@ -288,5 +303,139 @@ pub fn bench(
             r.stage_seconds[0], r.stage_seconds[1], r.stage_seconds[2], r.stage_seconds[3]
         );
     }
+    Ok(())
+}
+
+/// `grainbreak single-particle`.
+pub fn single_particle(
+    config: Option<PathBuf>,
+    out: PathBuf,
+    data: Option<PathBuf>,
+    sizes: Vec<f64>,
+    per_size: usize,
+    threads: usize,
+) -> Result<(), Failure> {
+    use crate::analysis::weibull::{fit_weibull, weibull_plot_points};
+    let cfg = load_config(config.as_deref())?;
+    let k = &cfg.crushing;
+    if per_size < 3 {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--per-size = {per_size}: at least 3 grains per size"
+        )));
+    }
+    let sizes = if sizes.is_empty() {
+        vec![0.5 * k.d_ref_m, k.d_ref_m, 2.0 * k.d_ref_m]
+    } else {
+        sizes
+    };
+    if let Some(bad) = sizes.iter().find(|d| !(**d > 0.0 && d.is_finite())) {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--sizes: {bad} is not a diameter in m > 0"
+        )));
+    }
+    let samples: Vec<(f64, f64, f64)> = match &data {
+        Some(path) => packing::read_numeric_csv(path, &["diameter_m", "failure_force_n"])
+            .map_err(Failure::usage)?
+            .into_iter()
+            .map(|r| (r[0], r[1], r[1] / (r[0] * r[0])))
+            .collect(),
+        None => {
+            init_threads(threads)?;
+            let (grain, model, _, _) = crate::protocol::contact_parameters(&cfg);
+            let test = crate::protocol::single_particle::SingleParticleTest {
+                strength: crate::protocol::crushing_parameters(&cfg, k.d_ref_m, grain, model)
+                    .strength,
+                measure: k.tensile_measure,
+                grain,
+                platen: crate::dem::Material {
+                    youngs_modulus_pa: cfg.cell.wall_youngs_modulus_pa,
+                    poisson_ratio: cfg.cell.wall_poisson_ratio,
+                },
+                density: cfg.material.density_kg_m3,
+                model,
+                seed: cfg.solver.seed,
+            };
+            test.run(&sizes, per_size)
+                .into_iter()
+                .map(|f| (f.diameter_m, f.failure_force_n, f.failure_stress_pa))
+                .collect()
+        }
+    };
+    std::fs::create_dir_all(&out)
+        .map_err(|e| Failure::run(anyhow::anyhow!("cannot create {}: {e}", out.display())))?;
+    let mut csv = String::from("diameter_m,failure_force_n,failure_stress_pa\n");
+    for (d, f, s) in &samples {
+        csv.push_str(&format!("{d:e},{f:e},{s:e}\n"));
+    }
+    crate::io::atomic::write_bytes_atomic(&out.join("single_particle.csv"), csv.as_bytes())
+        .map_err(Failure::run)?;
+    let pairs: Vec<(f64, f64)> = samples
+        .iter()
+        .filter(|s| s.2.is_finite())
+        .map(|s| (s.0, s.2))
+        .collect();
+    let fit = fit_weibull(&pairs, k.d_ref_m, 0.02)
+        .map_err(|e| Failure::run(anyhow::anyhow!("Weibull fit: {e}")))?;
+    let json = serde_json::json!({
+        "source": if data.is_some() { "data" } else { "dem" },
+        "input_m": if data.is_some() { None } else { Some(k.weibull_modulus) },
+        "fitted_m": fit.modulus_m,
+        "input_size_exponent": if data.is_some() { None } else { Some(k.resolved_size_exponent()) },
+        "fitted_size_exponent": fit.size_exponent_b,
+        "input_sigma_ref_pa": if data.is_some() { None } else { Some(k.sigma_ref_pa) },
+        "fitted_sigma_ref_pa": fit.sigma_ref_pa,
+        "d_ref_m": fit.d_ref_m,
+        "method": "maximum likelihood per size class, size exponent by least squares of ln sigma0 on ln d",
+        "sizes": fit.sizes,
+    });
+    crate::io::atomic::write_bytes_atomic(
+        &out.join("weibull_fit.json"),
+        serde_json::to_string_pretty(&json)
+            .unwrap_or_default()
+            .as_bytes(),
+    )
+    .map_err(Failure::run)?;
+    let groups = crate::analysis::weibull::group_size_classes(&pairs, 0.02)
+        .map_err(|e| Failure::run(anyhow::anyhow!("{e}")))?;
+    let series = groups
+        .iter()
+        .map(|(d, s)| crate::io::plot::Series {
+            label: format!("d = {:.3} mm", d * 1e3),
+            points: weibull_plot_points(s)
+                .into_iter()
+                .map(|(x, y)| (x.exp() / 1e6, y))
+                .collect(),
+            style: crate::io::plot::SeriesStyle::Points,
+            color: None,
+        })
+        .collect();
+    let fig = crate::io::plot::Figure {
+        title: format!(
+            "Weibull plot: fitted m = {:.2}, b = {:.2}",
+            fit.modulus_m, fit.size_exponent_b
+        ),
+        x: crate::io::plot::Axis {
+            label: "failure stress F/d² (MPa)".into(),
+            log: true,
+            range: None,
+        },
+        y: crate::io::plot::Axis {
+            label: "ln(−ln S)".into(),
+            log: false,
+            range: None,
+        },
+        series,
+        bands: vec![],
+    };
+    crate::io::plot::write_figure(&out.join("weibull"), &fig).map_err(Failure::run)?;
+    println!(
+        "{} grains: fitted m = {:.3}, size exponent b = {:.3}, sigma_ref = {:.4e} Pa at {:.3e} m; results in {}",
+        pairs.len(),
+        fit.modulus_m,
+        fit.size_exponent_b,
+        fit.sigma_ref_pa,
+        fit.d_ref_m,
+        out.display()
+    );
     Ok(())
 }

@@ -63,7 +63,13 @@ mod tests {
     use super::*;
 
     fn silica() -> WeibullStrength {
-        WeibullStrength { modulus: 3.3, sigma_ref_pa: 37.5e6, d_ref_m: 2e-3, size_exponent: 3.0 / 3.3, d_min_m: 1e-4 }
+        WeibullStrength {
+            modulus: 3.3,
+            sigma_ref_pa: 37.5e6,
+            d_ref_m: 2e-3,
+            size_exponent: 3.0 / 3.3,
+            d_min_m: 1e-4,
+        }
     }
 
     #[test]
@@ -75,7 +81,9 @@ mod tests {
         // Conditional failure chains: 1 − S(b)/S(0) = 1 − (1 − P(a→b))(1 − P(0→a)).
         let (a, b) = (20e6, 40e6);
         let p0b = w.conditional_failure(b, 0.0, 1e-3);
-        let chain = 1.0 - (1.0 - w.conditional_failure(a, 0.0, 1e-3)) * (1.0 - w.conditional_failure(b, a, 1e-3));
+        let chain = 1.0
+            - (1.0 - w.conditional_failure(a, 0.0, 1e-3))
+                * (1.0 - w.conditional_failure(b, a, 1e-3));
         assert!((p0b - chain).abs() < 1e-14);
         assert_eq!(w.conditional_failure(a, b, 1e-3), 0.0);
     }

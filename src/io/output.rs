@@ -15,6 +15,24 @@ pub const COMPRESSION_COLUMNS: &str = "stage,step,target_pa,sigma_v_pa,sigma_top
 /// Columns of `energy.csv`.
 pub const ENERGY_COLUMNS: &str = "stage,step,boundary_work_j,gravity_work_j,elastic_j,kinetic_j,friction_j,viscous_j,local_damping_j,replacement_j,stiffening_j,residual_j";
 
+/// Columns of `crush_events.csv`.
+pub const EVENT_COLUMNS: &str = "stage,step,sigma_v_pa,parent_id,generation,x_m,y_m,z_m,diameter_m,tensile_stress_pa,strength_pa,hazard,f,i_d,n_fragments,fragment_ids,pattern,parent_elastic_j,kinetic_change_j,mass_lost_kg";
+/// Columns of `particle_stats.csv`.
+pub const STATS_COLUMNS: &str = "stage,step,sigma_v_pa,i_d_low,i_d_high,count,n_rattlers,coordination_mean,contact_force_mean_n,f_mean,f_p10,f_p50,f_p90,fit,fit_param1,fit_param2,hazard_sum,weight_sum,carried,p_crush";
+/// Columns of `f_histograms.csv`.
+pub const HISTOGRAM_COLUMNS: &str = "stage,step,sigma_v_pa,i_d_low,i_d_high,f_low,f_high,count";
+
+/// Writes a CSV of pre-formatted rows atomically.
+fn write_rows(path: &Path, header: &str, rows: &[String]) -> std::io::Result<()> {
+    write_atomic(path, |w| {
+        writeln!(w, "{header}")?;
+        for r in rows {
+            writeln!(w, "{r}")?;
+        }
+        Ok(())
+    })
+}
+
 /// Writes a run folder as the test records its states.
 pub struct RunOutput {
     /// The folder.
@@ -22,6 +40,8 @@ pub struct RunOutput {
     /// Write VTK files.
     pub vtk: bool,
     records: Vec<Record>,
+    stats_rows: Vec<String>,
+    histogram_rows: Vec<String>,
     vtk_entries: Vec<(f64, String)>,
     contact_entries: Vec<(f64, String)>,
     /// Progress callback (progress bar).
@@ -45,9 +65,76 @@ impl RunOutput {
             dir: dir.into(),
             vtk,
             records: Vec::new(),
+            stats_rows: Vec::new(),
+            histogram_rows: Vec::new(),
             vtk_entries: Vec::new(),
             contact_entries: Vec::new(),
             on_progress: Box::new(|_| {}),
+        })
+    }
+
+    fn write_crushing_tables(&mut self, t: &OedometerTest, rec: &Record) -> std::io::Result<()> {
+        let head = format!("{},{},{:e}", rec.stage, rec.step, rec.state.sigma_v_pa);
+        for b in &t.last_statistics {
+            let (name, p1, p2) = b
+                .fit
+                .map(|f| f.columns())
+                .unwrap_or(("", f64::NAN, f64::NAN));
+            self.stats_rows.push(format!(
+                "{head},{:.6e},{:.6e},{},{},{:.4},{:.6e},{:.6},{:.6},{:.6},{:.6},{},{:.6},{:.6},{:.6e},{:.6e},{:.6e},{:.6}",
+                b.i_d_low, b.i_d_high, b.count, b.n_rattlers, b.coordination_mean, b.contact_force_mean_n, b.f_mean, b.f_p10, b.f_p50, b.f_p90, name, p1, p2, b.hazard_sum, b.weight_sum, b.carried, b.p_crush
+            ));
+            let edges = crate::crushing::f_histogram_edges();
+            for (k, &c) in b.f_histogram.iter().enumerate() {
+                if c > 0 {
+                    let lo = if k == 0 { 0.0 } else { edges[k - 1] };
+                    self.histogram_rows.push(format!(
+                        "{head},{:.6e},{:.6e},{lo:.4},{:.4},{c}",
+                        b.i_d_low, b.i_d_high, edges[k]
+                    ));
+                }
+            }
+        }
+        write_rows(
+            &self.dir.join("particle_stats.csv"),
+            STATS_COLUMNS,
+            &self.stats_rows,
+        )?;
+        write_rows(
+            &self.dir.join("f_histograms.csv"),
+            HISTOGRAM_COLUMNS,
+            &self.histogram_rows,
+        )?;
+        write_atomic(&self.dir.join("crush_events.csv"), |w| {
+            writeln!(w, "{EVENT_COLUMNS}")?;
+            for e in &t.crusher.events {
+                let ids: Vec<String> = e.fragment_ids.iter().map(|i| i.to_string()).collect();
+                writeln!(
+                    w,
+                    "{},{},{:e},{},{},{:e},{:e},{:e},{:e},{:e},{:e},{},{:.6},{:.6},{},{},{},{:e},{:e},{:e}",
+                    e.stage,
+                    e.step,
+                    e.sigma_v_pa,
+                    e.parent_id,
+                    e.generation,
+                    e.position[0],
+                    e.position[1],
+                    e.position[2],
+                    e.diameter_m,
+                    e.tensile_stress_pa,
+                    e.strength_pa,
+                    e.hazard.map(|h| format!("{h:.6e}")).unwrap_or_default(),
+                    e.f,
+                    e.i_d,
+                    e.fragment_ids.len(),
+                    ids.join(";"),
+                    e.pattern,
+                    e.parent_elastic_j,
+                    e.kinetic_change_j,
+                    e.mass_lost_kg
+                )?;
+            }
+            Ok(())
         })
     }
 
@@ -216,6 +303,7 @@ impl Observer for RunOutput {
     fn record(&mut self, t: &OedometerTest, rec: &Record) -> anyhow::Result<()> {
         self.records.push(*rec);
         self.write_tables()?;
+        self.write_crushing_tables(t, rec)?;
         if self.vtk {
             self.write_vtk(t, rec)?;
         }

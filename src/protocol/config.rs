@@ -3,6 +3,9 @@
 //! value and what is allowed. `grainbreak example` prints [`EXAMPLE_CONFIG`], the commented
 //! default, which parses to exactly `Config::default()`.
 
+use crate::crushing::criterion::Criterion;
+use crate::crushing::fragments::FragmentPattern;
+use crate::crushing::tensile::TensileMeasure;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -219,9 +222,9 @@ impl Default for LoadingConfig {
         LoadingConfig {
             stages_pa: Vec::new(),
             start_pa: 1e5,
-            max_pa: 2e7,
+            max_pa: 5e7,
             stages_per_decade: 3,
-            unload_pa: vec![5e6, 1e6],
+            unload_pa: vec![1e7, 1e6],
         }
     }
 }
@@ -286,7 +289,7 @@ impl Default for SolverConfig {
         SolverConfig {
             time_step_safety: 0.2,
             density_scaling: 1.0,
-            scaling_min_diameter_m: 0.0,
+            scaling_min_diameter_m: 1.2e-3,
             local_damping: 0.7,
             equilibrium_tolerance: 1e-3,
             stress_tolerance: 0.01,
@@ -299,6 +302,85 @@ impl Default for SolverConfig {
             seed: 1,
             threads: 0,
         }
+    }
+}
+
+/// Where `I_d = d/d₅₀` takes its `d₅₀` from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum D50Reference {
+    /// The current grading of the assembly.
+    Current,
+    /// The initial grading.
+    Initial,
+}
+
+/// Particle crushing.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CrushingConfig {
+    /// `joint-probability`, `weibull-strength` or `none`.
+    pub criterion: Criterion,
+    /// `max-contact-force`, `octahedral`, `major-principal` or `mean`.
+    pub tensile_measure: TensileMeasure,
+    /// `two-spheres`, `four-spheres` or `apollonian`.
+    pub pattern: FragmentPattern,
+    /// Weibull modulus `m`.
+    pub weibull_modulus: f64,
+    /// Characteristic strength at `d_ref_m`, Pa (`F/d²` scale).
+    pub sigma_ref_pa: f64,
+    /// Reference diameter, m.
+    pub d_ref_m: f64,
+    /// Size exponent `b` of `σ₀ ∝ d^(−b)`; absent = `3/m`.
+    pub size_exponent: Option<f64>,
+    /// Comminution limit, m: grains at or below it no longer break.
+    pub d_min_m: f64,
+    /// Steps between crushing checks (there is one more at each stage's equilibrium).
+    pub check_interval: usize,
+    /// Most grains replaced per check; the rest is carried to the next check.
+    pub max_per_check: usize,
+    /// Steps over which the overlap of newborn fragments is released.
+    pub sibling_decay_steps: usize,
+    /// Diameter-index bins per factor of two.
+    pub bins_per_octave: usize,
+    /// Lower edge of the first bin, in `I_d`.
+    pub lowest_diameter_index: f64,
+    /// Number of bins.
+    pub n_bins: usize,
+    /// Fewest grains for a bin's own `p(f)`; smaller bins borrow from their neighbours.
+    pub min_bin_count: usize,
+    /// `current` or `initial`.
+    pub d50_reference: D50Reference,
+}
+
+impl Default for CrushingConfig {
+    fn default() -> Self {
+        // Typical silica-sand values after McDowell (2002), not measurements.
+        CrushingConfig {
+            criterion: Criterion::JointProbability,
+            tensile_measure: TensileMeasure::MaxContactForce,
+            pattern: FragmentPattern::TwoSpheres,
+            weibull_modulus: 3.3,
+            sigma_ref_pa: 37.5e6,
+            d_ref_m: 2e-3,
+            size_exponent: None,
+            d_min_m: 0.3e-3,
+            check_interval: 500,
+            max_per_check: 50,
+            sibling_decay_steps: 2000,
+            bins_per_octave: 2,
+            lowest_diameter_index: 0.0625,
+            n_bins: 12,
+            min_bin_count: 30,
+            d50_reference: D50Reference::Current,
+        }
+    }
+}
+
+impl CrushingConfig {
+    /// `b`, with its default `3/m` resolved.
+    pub fn resolved_size_exponent(&self) -> f64 {
+        self.size_exponent.unwrap_or(3.0 / self.weibull_modulus)
     }
 }
 
@@ -337,6 +419,8 @@ pub struct Config {
     pub loading: LoadingConfig,
     /// Solver.
     pub solver: SolverConfig,
+    /// Crushing.
+    pub crushing: CrushingConfig,
     /// Outputs.
     pub output: OutputConfig,
     /// Folder that relative paths in the config are taken from (not a key).
@@ -396,7 +480,9 @@ impl Config {
 
     /// The resolved config as TOML, every default filled in.
     pub fn to_toml(&self) -> String {
-        toml::to_string_pretty(self).expect("config serialises")
+        let mut c = self.clone();
+        c.crushing.size_exponent = Some(c.crushing.resolved_size_exponent());
+        toml::to_string_pretty(&c).expect("config serialises")
     }
 
     /// Checks every value against its allowed range.
@@ -532,6 +618,49 @@ impl Config {
                 pos(&format!("loading.stages_pa[{k}]"), v)?;
             }
         }
+        let k = &self.crushing;
+        pos("crushing.weibull_modulus", k.weibull_modulus)?;
+        pos("crushing.sigma_ref_pa", k.sigma_ref_pa)?;
+        pos("crushing.d_ref_m", k.d_ref_m)?;
+        if let Some(b) = k.size_exponent {
+            range(
+                "crushing.size_exponent",
+                b,
+                -10.0,
+                10.0,
+                "a finite exponent, -10 < b < 10 (3/m by default)",
+            )?;
+        }
+        nonneg("crushing.d_min_m", k.d_min_m)?;
+        let d_largest = match g.kind {
+            GradingKind::Uniform => Some(g.d_max_m),
+            GradingKind::Table => g.sieve_m.last().copied(),
+            GradingKind::File => None,
+        };
+        if let Some(d) = d_largest {
+            if k.criterion != Criterion::None && k.d_min_m >= d {
+                return Err(bad(
+                    "crushing.d_min_m",
+                    k.d_min_m,
+                    &format!(
+                        "a comminution limit in m below the largest grain ({d:e} m), or nothing can crush"
+                    ),
+                ));
+            }
+        }
+        for (field, v) in [
+            ("crushing.check_interval", k.check_interval),
+            ("crushing.max_per_check", k.max_per_check),
+            ("crushing.sibling_decay_steps", k.sibling_decay_steps),
+            ("crushing.bins_per_octave", k.bins_per_octave),
+            ("crushing.n_bins", k.n_bins),
+            ("crushing.min_bin_count", k.min_bin_count),
+        ] {
+            if v == 0 {
+                return Err(bad(field, 0, "an integer >= 1"));
+            }
+        }
+        pos("crushing.lowest_diameter_index", k.lowest_diameter_index)?;
         let v = &self.solver;
         range(
             "solver.time_step_safety",
@@ -650,8 +779,9 @@ mod tests {
 
     #[test]
     fn resolved_config_round_trips() {
-        let c = Config::embedded_default();
+        let mut c = Config::embedded_default();
         let back = Config::from_toml(&c.to_toml(), "x", Path::new(".")).unwrap();
+        c.crushing.size_exponent = Some(3.0 / 3.3);
         assert_eq!(c, back);
     }
 
@@ -673,6 +803,14 @@ mod tests {
         assert!(err("[solver]\nlocal_damping = 1.0\n").contains("solver.local_damping"));
         assert!(err("[sample.grading]\nkind = \"table\"\nsieve_m = [1e-3, 2e-3]\npercent_passing = [50, 20]\n").contains("sample.grading"));
         assert!(err("[solver]\nseed = \"x\"\n").contains("invalid type"));
+        assert!(err("[crushing]\nweibull_modulus = 0\n").contains("crushing.weibull_modulus = 0"));
+        assert!(err("[crushing]\nsigma_ref_pa = -1e6\n").contains("crushing.sigma_ref_pa"));
+        assert!(
+            err("[crushing]\npattern = \"three-spheres\"\n")
+                .contains("unknown variant `three-spheres`")
+        );
+        assert!(err("[crushing]\nd_min_m = 5e-3\n").contains("crushing.d_min_m"));
+        assert!(err("[crushing]\ncriterion = \"maybe\"\n").contains("unknown variant"));
     }
 
     #[test]

@@ -6,11 +6,15 @@ pub mod bench;
 pub mod config;
 pub mod oedometer;
 pub mod preparation;
+pub mod single_particle;
 
 use crate::analysis::grading::{GradingCurve, d50_of_spheres};
+use crate::crushing::criterion::Criterion;
+use crate::crushing::strength::WeibullStrength;
+use crate::crushing::{BinStatistics, Crusher, CrushingParameters, DiameterBins};
 use crate::dem::materials::{ContactModel, Material, PairParameters};
 use crate::dem::{ParticleSet, World};
-use config::{Config, ContactModelName};
+use config::{Config, ContactModelName, D50Reference};
 use oedometer::{
     Cell, Servo, StageControl, StageError, StageProgress, max_platen_speed, measure, run_stage,
     top_height,
@@ -115,6 +119,47 @@ pub struct OedometerTest {
     inertial_density: f64,
     baseline_elastic: f64,
     baseline_kinetic: f64,
+    /// Crushing state.
+    pub crusher: Crusher,
+    /// Per-bin statistics of the last recorded state.
+    pub last_statistics: Vec<BinStatistics>,
+    /// True mass of the grains at the start, kg.
+    pub mass_initial_kg: f64,
+}
+
+/// The crushing parameters of a config; `d50` (m) is the initial mass-median diameter.
+pub fn crushing_parameters(
+    c: &Config,
+    d50: f64,
+    grain: Material,
+    model: ContactModel,
+) -> CrushingParameters {
+    let k = &c.crushing;
+    CrushingParameters {
+        criterion: k.criterion,
+        measure: k.tensile_measure,
+        pattern: k.pattern,
+        strength: WeibullStrength {
+            modulus: k.weibull_modulus,
+            sigma_ref_pa: k.sigma_ref_pa,
+            d_ref_m: k.d_ref_m,
+            size_exponent: k.resolved_size_exponent(),
+            d_min_m: k.d_min_m,
+        },
+        max_per_check: k.max_per_check,
+        sibling_decay_steps: k.sibling_decay_steps,
+        bins: DiameterBins {
+            lowest: k.lowest_diameter_index,
+            per_octave: k.bins_per_octave,
+            count: k.n_bins,
+        },
+        min_bin_count: k.min_bin_count,
+        d50_fixed: (k.d50_reference == D50Reference::Initial).then_some(d50),
+        seed: c.solver.seed,
+        density: c.material.density_kg_m3,
+        scaling: (c.solver.density_scaling, c.solver.scaling_min_diameter_m),
+        time_step: (grain, model, c.solver.time_step_safety),
+    }
 }
 
 /// Grain material and pair parameters of a config.
@@ -233,6 +278,7 @@ impl OedometerTest {
             stress_tolerance: c.solver.stress_tolerance,
             check_interval: c.solver.check_interval,
             max_steps: c.solver.max_steps_per_stage,
+            crush_interval: 0,
         };
         let scaling = (c.solver.density_scaling, c.solver.scaling_min_diameter_m);
         let (world, preparation) = match packing {
@@ -275,6 +321,7 @@ impl OedometerTest {
                     seating,
                     &control_for(top, d50_of_spheres(&diam)),
                     progress,
+                    &mut |_, _, _| 0,
                 )?;
                 w.energy = Default::default();
                 (
@@ -343,7 +390,14 @@ impl OedometerTest {
         let d50 = d50_of_spheres(&diam);
         let solid_volume = world.particles.solid_volume();
         let initial_height = top_height(&world);
-        let control = control_for(initial_height, d50);
+        let mut control = control_for(initial_height, d50);
+        control.crush_interval = if c.crushing.criterion == Criterion::None {
+            0
+        } else {
+            c.crushing.check_interval
+        };
+        let crusher = Crusher::new(crushing_parameters(c, d50, grain, model), &world.particles);
+        let mass_initial_kg = world.particles.total_mass();
         let baseline_elastic = world.elastic_energy();
         let baseline_kinetic = world.kinetic_energy();
         let n = world.particles.len();
@@ -362,6 +416,9 @@ impl OedometerTest {
             inertial_density: rho * c.solver.density_scaling,
             baseline_elastic,
             baseline_kinetic,
+            crusher,
+            last_statistics: Vec::new(),
+            mass_initial_kg,
         })
     }
 
@@ -397,7 +454,7 @@ impl OedometerTest {
             state,
             axial_strain: 1.0 - state.height_m / self.initial_height,
             n_particles: self.world.particles.len(),
-            n_crushed: 0,
+            n_crushed: self.crusher.events.len(),
             inertial_number: strain_rate * self.d50 * (self.inertial_density / sigma).sqrt(),
             energy: self.energy_row(),
         }
@@ -406,6 +463,9 @@ impl OedometerTest {
     /// Records the seated state and runs every stage, handing each record to `obs`.
     pub fn run(&mut self, obs: &mut dyn Observer) -> Result<(), anyhow::Error> {
         let first = self.make_record(0, 0.0);
+        self.last_statistics = self
+            .crusher
+            .record_statistics(&self.world, first.state.sigma_v_pa);
         self.records.push(first);
         obs.record(self, &first)?;
         let rho = self.inertial_density;
@@ -422,6 +482,10 @@ impl OedometerTest {
                 target,
             );
             let mut prog = |p: &StageProgress| obs.progress(p);
+            let crusher = &mut self.crusher;
+            let mut crush = |w: &mut World, sigma_v: f64, _at_equilibrium: bool| {
+                crusher.check(w, sigma_v, stage)
+            };
             run_stage(
                 &mut self.world,
                 &self.cell,
@@ -430,11 +494,15 @@ impl OedometerTest {
                 target,
                 &ctl,
                 &mut prog,
+                &mut crush,
             )?;
             let rate = (top_height(&self.world) - h0).abs()
                 / h0
                 / (self.world.time - t0).max(f64::MIN_POSITIVE);
             let rec = self.make_record(stage, rate);
+            self.last_statistics = self
+                .crusher
+                .record_statistics(&self.world, rec.state.sigma_v_pa);
             self.records.push(rec);
             obs.record(self, &rec)?;
         }

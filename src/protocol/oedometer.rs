@@ -207,7 +207,12 @@ pub struct StageControl {
     pub check_interval: usize,
     /// Steps after which the stage fails.
     pub max_steps: usize,
+    /// Steps between crushing checks (0 = none).
+    pub crush_interval: usize,
 }
+
+/// A crushing check: `(world, σ_v in Pa, at equilibrium) → grains replaced`.
+pub type CrushHook<'a> = dyn FnMut(&mut World, f64, bool) -> usize + 'a;
 
 /// Progress of a running stage, passed to the callback at each check.
 #[derive(Clone, Copy, Debug)]
@@ -223,8 +228,9 @@ pub struct StageProgress {
 }
 
 /// Runs the servo towards `target_pa` until equilibrium. `progress` is called at every check and
-/// may stop the run by returning an error message. Returns the steps taken and the largest
-/// platen speed used, m/s.
+/// may stop the run by returning an error message; `crush` every `ctl.crush_interval` steps and
+/// at equilibrium, where a check that replaces grains sends the stage on. Returns the steps taken.
+#[allow(clippy::too_many_arguments)]
 pub fn run_stage(
     w: &mut World,
     cell: &Cell,
@@ -233,6 +239,7 @@ pub fn run_stage(
     target_pa: f64,
     ctl: &StageControl,
     progress: &mut dyn FnMut(&StageProgress) -> Result<(), String>,
+    crush: &mut CrushHook,
 ) -> Result<usize, StageError> {
     let area = cell.area();
     let dt = w.solver.dt;
@@ -257,7 +264,10 @@ pub fn run_stage(
             .map_err(StageError::Stopped)?;
             let ok_stress =
                 ((state.sigma_top_pa - target_pa) / target_pa).abs() < ctl.stress_tolerance;
-            if ok_stress && state.unbalanced_force_ratio < ctl.equilibrium_tolerance {
+            if ok_stress
+                && state.unbalanced_force_ratio < ctl.equilibrium_tolerance
+                && crush(w, state.sigma_v_pa, true) == 0
+            {
                 w.walls[TOP].velocity = DVec3::ZERO;
                 return Ok(steps);
             }

@@ -247,7 +247,16 @@ pub fn prepare(
         // and settle to the full tolerance.
         let mut rough = plan.control;
         rough.equilibrium_tolerance *= 10.0;
-        steps += run_stage(&mut w, &plan.cell, vs, 0, plan.seating_pa, &rough, progress)? as u64;
+        steps += run_stage(
+            &mut w,
+            &plan.cell,
+            vs,
+            0,
+            plan.seating_pa,
+            &rough,
+            progress,
+            &mut |_, _, _| 0,
+        )? as u64;
         w.pair_params.friction = plan.friction;
         // Restoring the friction: springs of sliding contacts stay within the larger cap.
         steps += run_stage(
@@ -258,6 +267,7 @@ pub fn prepare(
             plan.seating_pa,
             &plan.control,
             progress,
+            &mut |_, _, _| 0,
         )? as u64;
         let e = plan.cell.area() * top_height(&w) / vs - 1.0;
         Ok((w, e, steps))

@@ -96,7 +96,8 @@ pub fn contact_force(
     let mut reference_work = 0.0;
     if h.delta_ref > 0.0 {
         let new_ref = (h.delta_ref - h.delta_ref_step).max(0.0);
-        reference_work = normal_energy(p, k.r_eff, k.overlap - new_ref) - normal_energy(p, k.r_eff, k.overlap - h.delta_ref);
+        reference_work = normal_energy(p, k.r_eff, k.overlap - new_ref)
+            - normal_energy(p, k.r_eff, k.overlap - h.delta_ref);
         h.delta_ref = new_ref;
         if new_ref == 0.0 {
             h.delta_ref_step = 0.0;
@@ -108,7 +109,10 @@ pub fn contact_force(
         h.shear = DVec3::ZERO;
         h.rolling = DVec3::ZERO;
         h.tangential_stiffness = 0.0;
-        return ContactForce { reference_work, ..Default::default() };
+        return ContactForce {
+            reference_work,
+            ..Default::default()
+        };
     }
     let (fn_el, sn, st, e_n, damp_factor) = match p.model {
         ContactModel::HertzMindlin => {

@@ -1,0 +1,661 @@
+//! Particle crushing: tensile-stress measures, Weibull strength, the criteria, fragment
+//! patterns and the replacement of crushed grains in the running assembly (SCIENCE.md §2–5).
+//! Knows the engine, not the oedometer or files.
+
+pub mod criterion;
+pub mod fragments;
+pub mod strength;
+pub mod tensile;
+
+use crate::analysis::grading::d50_of_spheres;
+use crate::analysis::stress::{ParticleStressState, particle_stress_states};
+use crate::dem::contact::law::ContactHistory;
+use crate::dem::contact::pair_geometry;
+use crate::dem::materials::{ContactModel, Material};
+use crate::dem::{ParticleSet, World};
+use crate::math::stream;
+use criterion::{CheckOutcome, CheckedGrain, Criterion, decide};
+use fragments::FragmentPattern;
+use rand::RngExt;
+use std::collections::HashMap;
+use strength::WeibullStrength;
+use tensile::{TensileMeasure, tensile_stress};
+
+/// Stream purposes.
+const STRENGTH_PURPOSE: u64 = 0x57;
+const ANGLE_PURPOSE: u64 = 0xA6;
+
+/// Diameter-index bins, geometric in `I_d = d/d₅₀`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct DiameterBins {
+    /// Lower edge of the first bin.
+    pub lowest: f64,
+    /// Bins per factor of 2 in `I_d`.
+    pub per_octave: usize,
+    /// Number of bins; indices outside go to the first or last.
+    pub count: usize,
+}
+
+impl DiameterBins {
+    /// Bin of a diameter index.
+    pub fn index(&self, i_d: f64) -> usize {
+        let x = (i_d / self.lowest).log2() * self.per_octave as f64;
+        (x.floor().max(0.0) as usize).min(self.count - 1)
+    }
+
+    /// Edges `(low, high)` of bin `k`.
+    pub fn edges(&self, k: usize) -> (f64, f64) {
+        let w = 1.0 / self.per_octave as f64;
+        (
+            self.lowest * 2f64.powf(k as f64 * w),
+            self.lowest * 2f64.powf((k + 1) as f64 * w),
+        )
+    }
+}
+
+/// Everything the crushing needs to know.
+#[derive(Clone, Debug)]
+pub struct CrushingParameters {
+    /// Criterion.
+    pub criterion: Criterion,
+    /// Tensile-stress measure.
+    pub measure: TensileMeasure,
+    /// Fragment pattern.
+    pub pattern: FragmentPattern,
+    /// Strength.
+    pub strength: WeibullStrength,
+    /// Most grains replaced per check; the rest waits for the next check.
+    pub max_per_check: usize,
+    /// Steps over which a fragment's reference overlap falls to zero.
+    pub sibling_decay_steps: usize,
+    /// Diameter-index bins.
+    pub bins: DiameterBins,
+    /// Fewest grains for a bin's own `p(f)`.
+    pub min_bin_count: usize,
+    /// `d₅₀` for `I_d`, m; `None` = the current grading's.
+    pub d50_fixed: Option<f64>,
+    /// Run seed.
+    pub seed: u64,
+    /// Solid density, kg/m³.
+    pub density: f64,
+    /// Density scaling factor and the diameter below which inertia is raised, m.
+    pub scaling: (f64, f64),
+    /// Grain material, contact model and time-step safety (the step follows the fragments).
+    pub time_step: (Material, ContactModel, f64),
+}
+
+/// What a grain remembers between checks.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
+pub struct GrainMemory {
+    /// Largest `σ_v` at which it was checked, Pa.
+    pub sigma_prev: f64,
+    /// Largest `σ_t` it had at a check, Pa.
+    pub sigma_t_max: f64,
+    /// Strength drawn at birth, Pa.
+    pub strength: f64,
+    /// Step until which its contacts with siblings are still decaying.
+    pub decaying_until: u64,
+}
+
+/// One crushing event.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct CrushEvent {
+    /// Stage.
+    pub stage: usize,
+    /// Step.
+    pub step: u64,
+    /// Sample vertical stress, Pa.
+    pub sigma_v_pa: f64,
+    /// Id of the crushed grain.
+    pub parent_id: u64,
+    /// Its generation (0 = original grain).
+    pub generation: u32,
+    /// Its centre, m.
+    pub position: [f64; 3],
+    /// Its diameter, m.
+    pub diameter_m: f64,
+    /// Its tensile stress, Pa.
+    pub tensile_stress_pa: f64,
+    /// Drawn strength (`weibull-strength`) or `σ₀(d)` (`joint-probability`), Pa.
+    pub strength_pa: f64,
+    /// Its hazard `h_i` (joint-probability only).
+    pub hazard: Option<f64>,
+    /// `σ_t / σ_v`.
+    pub f: f64,
+    /// `d / d₅₀`.
+    pub i_d: f64,
+    /// Ids of the fragments.
+    pub fragment_ids: Vec<u64>,
+    /// Pattern name.
+    pub pattern: &'static str,
+    /// Elastic energy its contacts held just before, J.
+    pub parent_elastic_j: f64,
+    /// Kinetic energy of the fragments minus the parent's, J (inertial masses).
+    pub kinetic_change_j: f64,
+    /// Mass that left the DEM as fines, kg.
+    pub mass_lost_kg: f64,
+}
+
+/// Per-bin sums since the last recorded state.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct BinTally {
+    /// `Σ h` over the checks.
+    pub hazard_sum: f64,
+    /// `Σ w` over the checks.
+    pub weight_sum: f64,
+    /// Grains that crushed.
+    pub crushed: usize,
+}
+
+/// The crushing state of a run.
+pub struct Crusher {
+    /// Parameters.
+    pub params: CrushingParameters,
+    /// Memory per grain id.
+    pub memory: HashMap<u64, GrainMemory>,
+    /// Expected count each bin carries.
+    pub carried: Vec<f64>,
+    /// Checks done.
+    pub checks: u64,
+    /// Every event so far.
+    pub events: Vec<CrushEvent>,
+    /// Mass lost as fines, kg.
+    pub mass_lost_kg: f64,
+    /// Largest energy change of one check's replacements, J.
+    pub max_check_energy_j: f64,
+    /// Sums since the last recorded state.
+    pub tally: Vec<BinTally>,
+    /// Bin of every grain with contacts at the last recorded state.
+    previous_bins: HashMap<u64, usize>,
+    /// Events at the last recorded state.
+    events_at_record: usize,
+}
+
+/// Upper edges of the `f` histogram bins of `f_histograms.csv` (0 to 10 by 0.1, then one bin
+/// to infinity).
+pub fn f_histogram_edges() -> Vec<f64> {
+    let mut e: Vec<f64> = (1..=100).map(|k| k as f64 * 0.1).collect();
+    e.push(f64::INFINITY);
+    e
+}
+
+/// Statistics of one diameter-index bin at a recorded state (`particle_stats.csv`).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct BinStatistics {
+    /// Lower edge in `I_d`.
+    pub i_d_low: f64,
+    /// Upper edge in `I_d`.
+    pub i_d_high: f64,
+    /// Grains with at least one contact.
+    pub count: usize,
+    /// Grains without contacts.
+    pub n_rattlers: usize,
+    /// Mean contacts of the grains with contacts.
+    pub coordination_mean: f64,
+    /// Mean normal contact force, N.
+    pub contact_force_mean_n: f64,
+    /// Mean `f`.
+    pub f_mean: f64,
+    /// 10th percentile of `f`.
+    pub f_p10: f64,
+    /// Median `f`.
+    pub f_p50: f64,
+    /// 90th percentile of `f`.
+    pub f_p90: f64,
+    /// Better of the gamma and log-normal fits.
+    pub fit: Option<crate::analysis::statistics::Fit>,
+    /// `Σ h` since the previous state.
+    pub hazard_sum: f64,
+    /// `Σ w` since the previous state.
+    pub weight_sum: f64,
+    /// Expected count carried to the next check.
+    pub carried: f64,
+    /// Fraction of the bin's grains at the previous state that crushed since.
+    pub p_crush: f64,
+    /// Histogram of `f` (counts per [`f_histogram_edges`] bin).
+    pub f_histogram: Vec<usize>,
+}
+
+impl Crusher {
+    /// Starts with every grain of `p` at rest in memory (strengths drawn from their streams).
+    pub fn new(params: CrushingParameters, p: &ParticleSet) -> Self {
+        let n_bins = params.bins.count;
+        let mut c = Crusher {
+            memory: HashMap::new(),
+            carried: vec![0.0; n_bins],
+            checks: 0,
+            events: Vec::new(),
+            mass_lost_kg: 0.0,
+            max_check_energy_j: 0.0,
+            tally: vec![BinTally::default(); n_bins],
+            previous_bins: HashMap::new(),
+            events_at_record: 0,
+            params,
+        };
+        for k in 0..p.len() {
+            c.remember_newborn(p.id[k], 2.0 * p.radius[k], 0);
+        }
+        c
+    }
+
+    fn remember_newborn(&mut self, id: u64, d: f64, decaying_until: u64) {
+        let u: f64 = stream(self.params.seed, id, STRENGTH_PURPOSE).random();
+        let strength = self.params.strength.draw(d, 1.0 - u);
+        self.memory.insert(
+            id,
+            GrainMemory {
+                strength,
+                decaying_until,
+                ..Default::default()
+            },
+        );
+    }
+
+    /// The `d₅₀` that `I_d` refers to now, m.
+    pub fn d50(&self, p: &ParticleSet) -> f64 {
+        self.params.d50_fixed.unwrap_or_else(|| {
+            d50_of_spheres(&p.radius.iter().map(|r| 2.0 * r).collect::<Vec<_>>())
+        })
+    }
+
+    /// Characteristic tensile stress, `f` and bin of every particle under `sigma_v` (Pa).
+    pub fn classify(
+        &self,
+        p: &ParticleSet,
+        states: &[ParticleStressState],
+        sigma_v: f64,
+    ) -> Vec<(f64, f64, usize)> {
+        let d50 = self.d50(p);
+        (0..p.len())
+            .map(|k| {
+                let d = 2.0 * p.radius[k];
+                let st = tensile_stress(
+                    self.params.measure,
+                    &states[k].stress,
+                    states[k].max_normal_force,
+                    d,
+                );
+                (st, st / sigma_v, self.params.bins.index(d / d50))
+            })
+            .collect()
+    }
+
+    /// One crushing check under the sample's vertical stress `sigma_v` (Pa): decides who
+    /// crushes and replaces them. Returns the number of grains replaced.
+    pub fn check(&mut self, w: &mut World, sigma_v: f64, stage: usize) -> usize {
+        if self.params.criterion == Criterion::None || sigma_v <= 0.0 {
+            return 0;
+        }
+        let states = particle_stress_states(w);
+        let cls = self.classify(&w.particles, &states, sigma_v);
+        let p = &w.particles;
+        let mut idx = Vec::new();
+        let mut grains = Vec::new();
+        for k in 0..p.len() {
+            let d = 2.0 * p.radius[k];
+            if states[k].contacts == 0 || !self.params.strength.breakable(d) {
+                continue;
+            }
+            let m = self.memory.get(&p.id[k]).copied().unwrap_or_default();
+            grains.push(CheckedGrain {
+                id: p.id[k],
+                diameter: d,
+                sigma_t: cls[k].0,
+                f: cls[k].1,
+                bin: cls[k].2,
+                sigma_prev: m.sigma_prev,
+                sigma_t_max: m.sigma_t_max,
+                strength: m.strength,
+            });
+            idx.push(k);
+        }
+        let out: CheckOutcome = decide(
+            self.params.criterion,
+            &grains,
+            self.params.bins.count,
+            &self.params.strength,
+            sigma_v,
+            &self.carried,
+            self.params.min_bin_count,
+            self.params.seed,
+            self.checks,
+        );
+        self.checks += 1;
+        for (b, t) in out.bins.iter().zip(self.tally.iter_mut()) {
+            t.hazard_sum += b.hazard_sum;
+            t.weight_sum += b.weight_sum;
+        }
+        self.carried = out.bins.iter().map(|b| b.carried_out).collect();
+        // The cap: the most certain first; what it leaves is carried (joint-probability) or
+        // still over its strength at the next check (weibull-strength).
+        let mut chosen: Vec<usize> = (0..grains.len()).filter(|&g| out.crush[g]).collect();
+        chosen.sort_by(|&a, &b| {
+            out.priority[a]
+                .total_cmp(&out.priority[b])
+                .then(grains[a].id.cmp(&grains[b].id))
+        });
+        if chosen.len() > self.params.max_per_check {
+            for &g in &chosen[self.params.max_per_check..] {
+                if self.params.criterion == Criterion::JointProbability {
+                    self.carried[grains[g].bin] += 1.0;
+                }
+            }
+            chosen.truncate(self.params.max_per_check);
+        }
+        for g in &grains {
+            let m = self.memory.entry(g.id).or_default();
+            m.sigma_prev = m.sigma_prev.max(sigma_v);
+            m.sigma_t_max = m.sigma_t_max.max(g.sigma_t);
+        }
+        if chosen.is_empty() {
+            return 0;
+        }
+        // Replace in particle order, so ids and positions do not depend on the decision order.
+        let mut parents: Vec<(usize, usize)> = chosen.iter().map(|&g| (idx[g], g)).collect();
+        parents.sort_unstable();
+        let energy_before = stored_elastic_energy(w) + w.kinetic_energy();
+        let d50 = self.d50(&w.particles);
+        let n = self.replace(w, &parents, &grains, &out, &states, sigma_v, stage, d50);
+        let change = stored_elastic_energy(w) + w.kinetic_energy() - energy_before;
+        w.energy.replacement_j += change;
+        self.max_check_energy_j = self.max_check_energy_j.max(change.abs());
+        n
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn replace(
+        &mut self,
+        w: &mut World,
+        parents: &[(usize, usize)],
+        grains: &[CheckedGrain],
+        out: &CheckOutcome,
+        states: &[ParticleStressState],
+        sigma_v: f64,
+        stage: usize,
+        d50: f64,
+    ) -> usize {
+        let prm = self.params.clone();
+        let now = w.step;
+        let p = &w.particles;
+        let mut keep = vec![true; p.len()];
+        let mut added = ParticleSet {
+            next_id: p.next_id,
+            ..Default::default()
+        };
+        let mut seeds = Vec::new();
+        let mut events = Vec::new();
+        for &(k, g) in parents {
+            keep[k] = false;
+            let (x, r, v, om) = (p.pos[k], p.radius[k], p.vel[k], p.omega[k]);
+            let (_, dirs) = states[k].stress.eigen();
+            let angle = 2.0
+                * std::f64::consts::PI
+                * stream(prm.seed, p.id[k], ANGLE_PURPOSE).random::<f64>();
+            let frags = prm.pattern.fragments(r, dirs, angle);
+            let first = added.len();
+            let mut ids = Vec::new();
+            for f in &frags {
+                let id = added.push(x + f.offset, f.radius, prm.density);
+                let a = added.len() - 1;
+                added.vel[a] = v + om.cross(f.offset);
+                added.omega[a] = om;
+                added.generation[a] = p.generation[k] + 1;
+                ids.push(id);
+            }
+            // Siblings are born overlapping: their contacts start at zero force.
+            for a in first..added.len() {
+                for b in a + 1..added.len() {
+                    let ov =
+                        added.radius[a] + added.radius[b] - (added.pos[a] - added.pos[b]).length();
+                    if ov > 0.0 {
+                        seeds.push((
+                            (added.id[a], added.id[b]),
+                            decaying(ov, prm.sibling_decay_steps),
+                        ));
+                    }
+                }
+            }
+            // ... and so are their contacts with neighbours still decaying from an earlier birth.
+            for (pair, _) in w.contacts.pairs_of(k) {
+                let other = if w.contacts.i[pair] as usize == k {
+                    w.contacts.j[pair]
+                } else {
+                    w.contacts.i[pair]
+                } as usize;
+                let busy = self
+                    .memory
+                    .get(&p.id[other])
+                    .is_some_and(|m| m.decaying_until > now);
+                if !busy {
+                    continue;
+                }
+                for a in first..added.len() {
+                    let ov =
+                        added.radius[a] + p.radius[other] - (added.pos[a] - p.pos[other]).length();
+                    if ov > 0.0 {
+                        let (ia, ib) = (added.id[a], p.id[other]);
+                        seeds.push((
+                            (ia.min(ib), ia.max(ib)),
+                            decaying(ov, prm.sibling_decay_steps),
+                        ));
+                    }
+                }
+            }
+            let mi = p.inertial_mass[k];
+            let ke_parent =
+                0.5 * mi * v.length_squared() + 0.5 * p.inertia[k] * om.length_squared();
+            let mass_lost = p.mass[k] * (1.0 - prm.pattern.placed_volume_fraction());
+            let grain = &grains[g];
+            events.push(CrushEvent {
+                stage,
+                step: now,
+                sigma_v_pa: sigma_v,
+                parent_id: p.id[k],
+                generation: p.generation[k],
+                position: x.to_array(),
+                diameter_m: 2.0 * r,
+                tensile_stress_pa: grain.sigma_t,
+                strength_pa: if prm.criterion == Criterion::WeibullStrength {
+                    grain.strength
+                } else {
+                    prm.strength.sigma0(2.0 * r)
+                },
+                hazard: (prm.criterion == Criterion::JointProbability).then_some(out.hazard[g]),
+                f: grain.f,
+                i_d: 2.0 * r / d50,
+                fragment_ids: ids,
+                pattern: prm.pattern.name(),
+                parent_elastic_j: particle_elastic_energy(w, k),
+                kinetic_change_j: -ke_parent,
+                mass_lost_kg: mass_lost,
+            });
+        }
+        added.apply_density_scaling(prm.scaling.0, 0.5 * prm.scaling.1, prm.density);
+        // Fragments' kinetic energy (inertial masses) completes each event's change.
+        let mut a = 0;
+        for e in &mut events {
+            for _ in 0..e.fragment_ids.len() {
+                e.kinetic_change_j += 0.5 * added.inertial_mass[a] * added.vel[a].length_squared()
+                    + 0.5 * added.inertia[a] * added.omega[a].length_squared();
+                a += 1;
+            }
+        }
+        for a in 0..added.len() {
+            self.remember_newborn(
+                added.id[a],
+                2.0 * added.radius[a],
+                now + prm.sibling_decay_steps as u64,
+            );
+        }
+        for &(k, _) in parents {
+            self.memory.remove(&w.particles.id[k]);
+        }
+        let n = parents.len();
+        for e in &events {
+            self.mass_lost_kg += e.mass_lost_kg;
+            let bin = grains[parents
+                .iter()
+                .find(|q| w.particles.id[q.0] == e.parent_id)
+                .map_or(0, |q| q.1)]
+            .bin;
+            self.tally[bin].crushed += 1;
+        }
+        self.events.extend(events);
+        w.contacts.seeded.extend(seeds);
+        w.replace_particles(&keep, &added);
+        // The time step follows the smallest (inertial) fragment.
+        let (mat, model, safety) = prm.time_step;
+        let dt = safety * crate::dem::integrator::critical_time_step(&w.particles, &mat, &model);
+        if dt < w.solver.dt {
+            w.solver.dt = dt;
+        }
+        n
+    }
+
+    /// Statistics per diameter-index bin at a recorded state under `sigma_v` (Pa); starts the
+    /// sums for the next state.
+    pub fn record_statistics(&mut self, w: &World, sigma_v: f64) -> Vec<BinStatistics> {
+        use crate::analysis::statistics::{best_fit, quantile};
+        let nb = self.params.bins.count;
+        let states = particle_stress_states(w);
+        let cls = self.classify(&w.particles, &states, sigma_v.max(f64::MIN_POSITIVE));
+        let edges = f_histogram_edges();
+        let mut f_by_bin: Vec<Vec<f64>> = vec![Vec::new(); nb];
+        let (mut rattlers, mut contacts, mut force_sum) =
+            (vec![0usize; nb], vec![0usize; nb], vec![0.0f64; nb]);
+        let mut now_bins = HashMap::new();
+        for k in 0..w.particles.len() {
+            let b = cls[k].2;
+            if states[k].contacts == 0 {
+                rattlers[b] += 1;
+                continue;
+            }
+            f_by_bin[b].push(cls[k].1);
+            contacts[b] += states[k].contacts as usize;
+            force_sum[b] += states[k].normal_force_sum;
+            now_bins.insert(w.particles.id[k], b);
+        }
+        let mut previous_count = vec![0usize; nb];
+        for &b in self.previous_bins.values() {
+            previous_count[b] += 1;
+        }
+        let mut crushed_since = vec![0usize; nb];
+        for e in &self.events[self.events_at_record..] {
+            if let Some(&b) = self.previous_bins.get(&e.parent_id) {
+                crushed_since[b] += 1;
+            }
+        }
+        let tally = std::mem::replace(&mut self.tally, vec![BinTally::default(); nb]);
+        let out = (0..nb)
+            .map(|b| {
+                let mut f = f_by_bin[b].clone();
+                f.sort_by(f64::total_cmp);
+                let n = f.len();
+                let mut hist = vec![0usize; edges.len()];
+                for &x in &f {
+                    hist[edges.partition_point(|&e| e <= x).min(edges.len() - 1)] += 1;
+                }
+                let (lo, hi) = self.params.bins.edges(b);
+                BinStatistics {
+                    i_d_low: lo,
+                    i_d_high: hi,
+                    count: n,
+                    n_rattlers: rattlers[b],
+                    coordination_mean: if n > 0 {
+                        contacts[b] as f64 / n as f64
+                    } else {
+                        0.0
+                    },
+                    contact_force_mean_n: if contacts[b] > 0 {
+                        force_sum[b] / contacts[b] as f64
+                    } else {
+                        0.0
+                    },
+                    f_mean: if n > 0 {
+                        f.iter().sum::<f64>() / n as f64
+                    } else {
+                        f64::NAN
+                    },
+                    f_p10: quantile(&f, 0.1),
+                    f_p50: quantile(&f, 0.5),
+                    f_p90: quantile(&f, 0.9),
+                    fit: best_fit(&f),
+                    hazard_sum: tally[b].hazard_sum,
+                    weight_sum: tally[b].weight_sum,
+                    carried: self.carried[b],
+                    p_crush: if previous_count[b] > 0 {
+                        crushed_since[b] as f64 / previous_count[b] as f64
+                    } else {
+                        0.0
+                    },
+                    f_histogram: hist,
+                }
+            })
+            .collect();
+        self.previous_bins = now_bins;
+        self.events_at_record = self.events.len();
+        out
+    }
+}
+
+fn decaying(overlap: f64, steps: usize) -> ContactHistory {
+    ContactHistory {
+        delta_ref: overlap,
+        delta_ref_step: overlap / steps.max(1) as f64,
+        ..Default::default()
+    }
+}
+
+/// Elastic energy stored in the contacts of particle `k` (pairs and walls), J.
+fn particle_elastic_energy(w: &World, k: usize) -> f64 {
+    let p = &w.particles;
+    let c = &w.contacts;
+    let mut e = 0.0;
+    for (pair, _) in c.pairs_of(k) {
+        e += pair_energy(w, pair);
+    }
+    let nw = w.walls.len();
+    for (wi, wall) in w.walls.iter().enumerate() {
+        let h = &w.wall_history[k * nw + wi];
+        let (_, dist) = wall.normal_and_distance(p.pos[k]);
+        e += crate::dem::contact::law::normal_energy(
+            &wall.params,
+            p.radius[k],
+            p.radius[k] - dist - h.delta_ref,
+        ) + 0.5 * h.tangential_stiffness * h.shear.length_squared();
+    }
+    e
+}
+
+fn pair_energy(w: &World, pair: usize) -> f64 {
+    let p = &w.particles;
+    let c = &w.contacts;
+    let (a, b) = (c.i[pair] as usize, c.j[pair] as usize);
+    let (_, overlap, _, _) = pair_geometry(p.pos[a], p.radius[a], p.pos[b], p.radius[b]);
+    let h = &c.history[pair];
+    let r_eff = crate::dem::materials::effective_radius(p.radius[a], p.radius[b]);
+    crate::dem::contact::law::normal_energy(&w.pair_params, r_eff, overlap - h.delta_ref)
+        + 0.5 * h.tangential_stiffness * h.shear.length_squared()
+}
+
+/// Elastic energy stored in every contact at the current positions and histories, J (normal
+/// springs on `δ − δ_ref`, tangential springs at their last stiffness). Used around a
+/// replacement, where the stored energy jumps.
+pub fn stored_elastic_energy(w: &World) -> f64 {
+    let pairs: f64 = (0..w.contacts.len()).map(|k| pair_energy(w, k)).sum();
+    let p = &w.particles;
+    let nw = w.walls.len();
+    let mut walls = 0.0;
+    for k in 0..p.len() {
+        for (wi, wall) in w.walls.iter().enumerate() {
+            let h = &w.wall_history[k * nw + wi];
+            let (_, dist) = wall.normal_and_distance(p.pos[k]);
+            walls += crate::dem::contact::law::normal_energy(
+                &wall.params,
+                p.radius[k],
+                p.radius[k] - dist - h.delta_ref,
+            ) + 0.5 * h.tangential_stiffness * h.shear.length_squared();
+        }
+    }
+    pairs + walls
+}

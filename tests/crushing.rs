@@ -1,0 +1,316 @@
+//! Crushing physics: tensile measures, replacement conservation, the criteria's statistics,
+//! single-grain Weibull recovery and thread invariance (SCIENCE.md §2–5, §7 items 7 and 9).
+
+use grainbreak::analysis::stress::particle_stress_states;
+use grainbreak::analysis::weibull::fit_weibull;
+use grainbreak::crushing::criterion::{CheckedGrain, Criterion, decide};
+use grainbreak::crushing::fragments::FragmentPattern;
+use grainbreak::crushing::strength::WeibullStrength;
+use grainbreak::crushing::tensile::{TensileMeasure, tensile_stress};
+use grainbreak::crushing::{Crusher, CrushingParameters, DiameterBins};
+use grainbreak::dem::materials::{ContactModel, Material, PairParameters};
+use grainbreak::dem::{ParticleSet, SolverParameters, Wall, WallShape, World};
+use grainbreak::math::DVec3;
+use grainbreak::protocol::single_particle::SingleParticleTest;
+use rand::{RngExt, SeedableRng};
+
+fn quartz() -> Material {
+    Material {
+        youngs_modulus_pa: 70e9,
+        poisson_ratio: 0.3,
+    }
+}
+
+fn silica(d_min: f64) -> WeibullStrength {
+    WeibullStrength {
+        modulus: 3.3,
+        sigma_ref_pa: 37.5e6,
+        d_ref_m: 2e-3,
+        size_exponent: 3.0 / 3.3,
+        d_min_m: d_min,
+    }
+}
+
+/// SCIENCE.md §2: every tensile measure of a sphere squeezed between two platens by F is F/d².
+#[test]
+fn tensile_measures_of_a_squeezed_sphere_equal_f_over_d2() {
+    let r = 1e-3;
+    let delta = 1e-7;
+    let pair = PairParameters::new(
+        ContactModel::HertzMindlin,
+        &quartz(),
+        &quartz(),
+        0.5,
+        0.5,
+        0.0,
+    );
+    let mut p = ParticleSet::default();
+    p.push(DVec3::new(0.0, 0.0, r - delta), r, 2650.0);
+    let walls = vec![
+        Wall {
+            name: "b".into(),
+            shape: WallShape::Plane {
+                point: DVec3::ZERO,
+                normal: DVec3::Z,
+            },
+            velocity: DVec3::ZERO,
+            params: pair,
+        },
+        Wall {
+            name: "t".into(),
+            shape: WallShape::Plane {
+                point: DVec3::new(0.0, 0.0, 2.0 * r - 2.0 * delta),
+                normal: -DVec3::Z,
+            },
+            velocity: DVec3::ZERO,
+            params: pair,
+        },
+    ];
+    let w = World::new(
+        p,
+        walls,
+        pair,
+        SolverParameters {
+            dt: 1e-9,
+            gravity: DVec3::ZERO,
+            local_damping: 0.0,
+            skin: 1e-4,
+        },
+    );
+    let f = w.wall_force[1].z.abs();
+    assert!(f > 0.0 && (w.wall_force[0].z - f).abs() < 1e-9 * f);
+    let st = particle_stress_states(&w)[0];
+    let d = 2.0 * r;
+    for m in [
+        TensileMeasure::MaxContactForce,
+        TensileMeasure::Octahedral,
+        TensileMeasure::MajorPrincipal,
+        TensileMeasure::Mean,
+    ] {
+        let s = tensile_stress(m, &st.stress, st.max_normal_force, d);
+        // The branch vectors end at mid-overlap, so the particle stress is low by δ/(2r).
+        let rel = (s / (f / (d * d)) - 1.0).abs();
+        println!("{m:?}: σ_t d²/F − 1 = {rel:.2e}");
+        assert!(rel < 1e-4, "{m:?}: {rel}");
+    }
+}
+
+/// A touching chain of moving, spinning grains, all weak enough to crush at the first check.
+fn chain_world(n: usize) -> World {
+    let pair = PairParameters::new(
+        ContactModel::HertzMindlin,
+        &quartz(),
+        &quartz(),
+        0.5,
+        0.5,
+        0.0,
+    );
+    let mut p = ParticleSet::default();
+    let r = 0.75e-3;
+    for k in 0..n {
+        p.push(
+            DVec3::new(k as f64 * (2.0 * r - 2e-6), 0.1e-3 * (k % 2) as f64, 0.0),
+            r * (1.0 + 0.05 * k as f64),
+            2650.0,
+        );
+        p.vel[k] = DVec3::new(0.01 * k as f64, -0.02, 0.005);
+        p.omega[k] = DVec3::new(3.0, -1.0, 2.0 * k as f64);
+    }
+    World::new(
+        p,
+        vec![],
+        pair,
+        SolverParameters {
+            dt: 1e-8,
+            gravity: DVec3::ZERO,
+            local_damping: 0.0,
+            skin: 1e-4,
+        },
+    )
+}
+
+fn weak_params(pattern: FragmentPattern) -> CrushingParameters {
+    CrushingParameters {
+        criterion: Criterion::WeibullStrength,
+        measure: TensileMeasure::MaxContactForce,
+        pattern,
+        strength: WeibullStrength {
+            sigma_ref_pa: 1.0,
+            ..silica(1e-4)
+        },
+        max_per_check: 100,
+        sibling_decay_steps: 1000,
+        bins: DiameterBins {
+            lowest: 0.0625,
+            per_octave: 2,
+            count: 12,
+        },
+        min_bin_count: 30,
+        d50_fixed: None,
+        seed: 9,
+        density: 2650.0,
+        scaling: (1.0, 0.0),
+        time_step: (quartz(), ContactModel::HertzMindlin, 0.2),
+    }
+}
+
+/// SCIENCE.md §7 item 9: mass and linear momentum across a replacement, to round-off; the
+/// mass that apollonian loses is tracked exactly.
+#[test]
+fn replacement_conserves_mass_and_momentum() {
+    for pattern in [
+        FragmentPattern::TwoSpheres,
+        FragmentPattern::FourSpheres,
+        FragmentPattern::Apollonian,
+    ] {
+        let mut w = chain_world(6);
+        let mass0 = w.particles.total_mass();
+        let mom = |w: &World| -> DVec3 {
+            (0..w.particles.len())
+                .map(|k| w.particles.vel[k] * w.particles.mass[k])
+                .sum()
+        };
+        let com = |w: &World| -> DVec3 {
+            (0..w.particles.len())
+                .map(|k| w.particles.pos[k] * w.particles.mass[k])
+                .sum::<DVec3>()
+                / w.particles.total_mass()
+        };
+        let (p0, c0) = (mom(&w), com(&w));
+        let mut crusher = Crusher::new(weak_params(pattern), &w.particles);
+        let n = crusher.check(&mut w, 1e5, 1);
+        assert_eq!(
+            n, 6,
+            "{pattern:?}: every grain touches a neighbour and is weak"
+        );
+        let mass1 = w.particles.total_mass();
+        let lost = crusher.mass_lost_kg;
+        println!(
+            "{pattern:?}: {} particles, mass change {:.2e}, lost {:.4e} kg",
+            w.particles.len(),
+            (mass1 + lost - mass0) / mass0,
+            lost
+        );
+        assert!(
+            ((mass1 + lost) - mass0).abs() < 1e-14 * mass0,
+            "{pattern:?}"
+        );
+        if pattern == FragmentPattern::Apollonian {
+            assert!((lost / mass0 - (1.0 - pattern.placed_volume_fraction())).abs() < 1e-12);
+        } else {
+            assert_eq!(lost, 0.0);
+            assert!(
+                (mom(&w) - p0).length() < 1e-14 * p0.length(),
+                "{pattern:?}: momentum"
+            );
+            assert!(
+                (com(&w) - c0).length() < 1e-12 * c0.length(),
+                "{pattern:?}: centre of mass"
+            );
+        }
+        assert_eq!(crusher.events.len(), 6);
+        assert!(crusher.events.iter().all(|e| {
+            e.generation == 0
+                && e.fragment_ids.len()
+                    == pattern
+                        .fragments(1.0, [DVec3::X, DVec3::Y, DVec3::Z], 0.0)
+                        .len()
+        }));
+        // Sibling contacts start at zero force: the replacement adds no elastic energy there.
+        w.step().unwrap();
+        let decaying = (0..w.contacts.len())
+            .filter(|&k| w.contacts.history[k].delta_ref > 0.0)
+            .count();
+        if pattern != FragmentPattern::Apollonian {
+            assert!(
+                decaying >= 6,
+                "{pattern:?}: {decaying} decaying sibling contacts"
+            );
+        }
+    }
+}
+
+/// SCIENCE.md §4: under weibull-strength, the number crushed per bin over a check agrees with
+/// Σ w (variance Σ w(1 − w)), grains having survived their earlier stress.
+#[test]
+fn weibull_strength_crushes_sum_w_in_expectation() {
+    let s = silica(0.0);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+    let d = 1.5e-3;
+    let mut grains = Vec::new();
+    for id in 0..20_000u64 {
+        let strength = s.draw(d, 1.0 - rng.random::<f64>());
+        let first: f64 = 20e6 + 30e6 * rng.random::<f64>();
+        if strength <= first {
+            continue; // crushed at the first check
+        }
+        let second = first * (0.7 + 0.6 * rng.random::<f64>());
+        grains.push(CheckedGrain {
+            id,
+            diameter: d,
+            sigma_t: second,
+            f: 1.0,
+            bin: 0,
+            sigma_prev: 1e6,
+            sigma_t_max: first,
+            strength,
+        });
+    }
+    let out = decide(
+        Criterion::WeibullStrength,
+        &grains,
+        1,
+        &s,
+        2e6,
+        &[0.0],
+        30,
+        1,
+        0,
+    );
+    let crushed = out.crush.iter().filter(|&&c| c).count() as f64;
+    let w = out.bins[0].weight_sum;
+    let sd: f64 = out.weight.iter().map(|w| w * (1.0 - w)).sum::<f64>().sqrt();
+    println!(
+        "survivors {}, crushed {crushed}, Σw {w:.1}, sd {sd:.1}",
+        grains.len()
+    );
+    assert!(
+        (crushed - w).abs() < 3.0 * sd,
+        "crushed {crushed}, Σw {w}, sd {sd}"
+    );
+}
+
+/// SCIENCE.md §7 item 7: 300 grains at each of three sizes squeezed in DEM recover the input
+/// Weibull modulus within 10 % and the size exponent within 15 %.
+#[test]
+fn single_grain_test_recovers_weibull_parameters() {
+    let steel = Material {
+        youngs_modulus_pa: 200e9,
+        poisson_ratio: 0.3,
+    };
+    let t = SingleParticleTest {
+        strength: silica(0.0),
+        measure: TensileMeasure::MaxContactForce,
+        grain: quartz(),
+        platen: steel,
+        density: 2650.0,
+        model: ContactModel::HertzMindlin,
+        seed: 4,
+    };
+    let fails = t.run(&[1e-3, 2e-3, 4e-3], 300);
+    assert!(fails.iter().all(|f| f.failure_stress_pa.is_finite()));
+    let samples: Vec<(f64, f64)> = fails
+        .iter()
+        .map(|f| (f.diameter_m, f.failure_stress_pa))
+        .collect();
+    let fit = fit_weibull(&samples, 2e-3, 0.02).unwrap();
+    println!(
+        "fitted m {:.3} (input 3.3), b {:.3} (input {:.3}), σ_ref {:.4e}",
+        fit.modulus_m,
+        fit.size_exponent_b,
+        3.0 / 3.3,
+        fit.sigma_ref_pa
+    );
+    assert!((fit.modulus_m / 3.3 - 1.0).abs() < 0.10);
+    assert!((fit.size_exponent_b / (3.0 / 3.3) - 1.0).abs() < 0.15);
+}

@@ -140,6 +140,7 @@ fn weak_params(pattern: FragmentPattern) -> CrushingParameters {
         },
         max_per_check: 100,
         sibling_decay_steps: 1000,
+        sibling_force_cap: 0.1,
         bins: DiameterBins {
             lowest: 0.0625,
             per_octave: 2,
@@ -313,4 +314,161 @@ fn single_grain_test_recovers_weibull_parameters() {
     );
     assert!((fit.modulus_m / 3.3 - 1.0).abs() < 0.10);
     assert!((fit.size_exponent_b / (3.0 / 3.3) - 1.0).abs() < 0.15);
+}
+
+/// The engine copes with the particle count rising more than tenfold and radii spanning more
+/// than a factor of 10 during a run (crushing issue, item 5); the Verlet list stays exact.
+#[test]
+fn engine_copes_with_tenfold_growth_and_wide_radii() {
+    use grainbreak::dem::contact::law::ContactHistory;
+    let pair = PairParameters::new(
+        ContactModel::HertzMindlin,
+        &quartz(),
+        &quartz(),
+        0.5,
+        0.5,
+        0.0,
+    );
+    let mut p = ParticleSet::default();
+    for i in 0..5 {
+        for j in 0..5 {
+            for k in 0..4 {
+                let big = (i + j + k) % 2 == 0;
+                p.push(
+                    DVec3::new(i as f64, j as f64, k as f64) * 3.3e-3,
+                    if big { 1.66e-3 } else { 0.4e-3 },
+                    2650.0,
+                );
+            }
+        }
+    }
+    let n0 = p.len();
+    let solver = SolverParameters {
+        dt: 2e-8,
+        gravity: DVec3::ZERO,
+        local_damping: 0.7,
+        skin: 2e-5,
+    };
+    let mut w = World::new(p, vec![], pair, solver);
+    let pattern = FragmentPattern::FourSpheres;
+    for generation in 0..3 {
+        let p = &w.particles;
+        // Large grains crush once, small ones at every generation.
+        let crush: Vec<bool> = (0..p.len())
+            .map(|k| p.radius[k] < 0.5e-3 || (generation == 0 && p.radius[k] > 1e-3))
+            .collect();
+        let mut added = ParticleSet {
+            next_id: p.next_id,
+            ..Default::default()
+        };
+        let mut seeds = Vec::new();
+        for k in (0..p.len()).filter(|&k| crush[k]) {
+            let first = added.len();
+            for f in pattern.fragments(p.radius[k], [DVec3::X, DVec3::Y, DVec3::Z], 0.3) {
+                added.push(p.pos[k] + f.offset, f.radius, 2650.0);
+            }
+            for a in first..added.len() {
+                for b in a + 1..added.len() {
+                    let ov = 2.0 * added.radius[a] - (added.pos[a] - added.pos[b]).length();
+                    seeds.push((
+                        (added.id[a], added.id[b]),
+                        ContactHistory {
+                            delta_ref: ov,
+                            delta_ref_step: ov / 20.0,
+                            ..Default::default()
+                        },
+                    ));
+                }
+            }
+        }
+        let keep: Vec<bool> = crush.iter().map(|c| !c).collect();
+        w.contacts.seeded.extend(seeds);
+        w.replace_particles(&keep, &added);
+        for _ in 0..60 {
+            w.step().unwrap();
+        }
+    }
+    let n = w.particles.len();
+    let (r_min, r_max) = w.particles.radius_range();
+    println!(
+        "{n0} -> {n} particles, radii {r_min:.3e} .. {r_max:.3e} (span {:.1}), {} candidate pairs",
+        r_max / r_min,
+        w.contacts.len()
+    );
+    assert!(n >= 10 * n0, "{n}");
+    assert!(r_max / r_min > 10.0, "span {}", r_max / r_min);
+    let p = &w.particles;
+    assert!(p.pos.iter().all(|x| x.is_finite()));
+    let listed: std::collections::BTreeSet<(u32, u32)> = (0..w.contacts.len())
+        .map(|k| (w.contacts.i[k], w.contacts.j[k]))
+        .collect();
+    let touching =
+        grainbreak::dem::contact::detection::find_pairs_brute_force(&p.pos, &p.radius, 0.0);
+    assert!(!touching.is_empty());
+    assert!(
+        touching.iter().all(|q| listed.contains(q)),
+        "a touching pair is missing from the Verlet list"
+    );
+}
+
+/// A crushing run is bit-identical on 1 and 2 threads (events, positions, records).
+#[test]
+fn crushing_run_is_identical_on_one_and_two_threads() {
+    use grainbreak::analysis::grading::GradingCurve;
+    use grainbreak::protocol::config::Config;
+    use grainbreak::protocol::{Observer, OedometerTest, Record};
+    struct Collect(Vec<Record>);
+    impl Observer for Collect {
+        fn record(&mut self, _t: &OedometerTest, rec: &Record) -> anyhow::Result<()> {
+            self.0.push(*rec);
+            Ok(())
+        }
+    }
+    let mut c = Config::default();
+    c.sample.n_particles = 150;
+    c.sample.initial_void_ratio = 0.75;
+    c.sample.preparation_attempts = 1;
+    c.crushing.sigma_ref_pa = 8e6;
+    c.crushing.sibling_decay_steps = 2000;
+    c.loading.stages_pa = vec![1e5, 4e6];
+    c.solver.gravity_m_s2 = 0.0;
+    let g = GradingCurve::uniform(c.sample.grading.d_min_m, c.sample.grading.d_max_m);
+    let go = |n: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap()
+            .install(|| {
+                let mut t = OedometerTest::prepare(&c, &g, None, &mut |_| Ok(())).unwrap();
+                let mut obs = Collect(Vec::new());
+                t.run(&mut obs).unwrap();
+                let pos: Vec<u64> = t
+                    .world
+                    .particles
+                    .pos
+                    .iter()
+                    .flat_map(|x| x.to_array())
+                    .map(f64::to_bits)
+                    .collect();
+                let events: Vec<(u64, u64, Vec<u64>)> = t
+                    .crusher
+                    .events
+                    .iter()
+                    .map(|e| (e.step, e.parent_id, e.fragment_ids.clone()))
+                    .collect();
+                let recs: Vec<u64> = obs
+                    .0
+                    .iter()
+                    .flat_map(|r| [r.state.sigma_v_pa, r.state.void_ratio, r.energy.residual_j])
+                    .map(f64::to_bits)
+                    .collect();
+                (pos, events, recs)
+            })
+    };
+    let (a, b) = (go(1), go(2));
+    println!("{} crushing events", a.1.len());
+    assert!(!a.1.is_empty(), "the test must crush something");
+    assert!(a.1 == b.1, "crushing events differ between 1 and 2 threads");
+    assert!(a.2 == b.2, "records differ");
+    assert!(a.0 == b.0, "final positions differ");
 }

@@ -239,7 +239,9 @@ pub fn check(path: &Path) -> Result<(), Failure> {
     print!("{}", cfg.to_toml());
     let targets = cfg.loading.stage_targets();
     let n = cfg.sample.n_particles as f64;
-    // Rough cost: about 20k steps per stage plus 4k per preparation attempt (measured on the default run).
+    // Rough cost of an uncrushable test: about 20k steps per stage and 30k per preparation
+    // attempt (measured on the default runs). Crushing stages take several times longer and the
+    // particle count grows, so this is a lower bound when grains break.
     let steps = 20_000.0 * targets.len() as f64 + 30_000.0 * cfg.sample.preparation_attempts as f64;
     println!("\n# resolved");
     println!("# d50 of the grading: {:.4e} m", grading.size_at(50.0));
@@ -254,7 +256,7 @@ pub fn check(path: &Path) -> Result<(), Failure> {
             .join(", ")
     );
     println!(
-        "# estimated cost: about {:.1e} steps, {:.1e} particle-steps (at 3e6 particle-steps/s: {:.0} s)",
+        "# estimated cost without crushing: about {:.1e} steps, {:.1e} particle-steps (at 3e6 particle-steps/s: {:.0} s); crushing stages take several times longer",
         steps,
         steps * n,
         steps * n / 3e6

@@ -68,6 +68,9 @@ pub struct CrushingParameters {
     pub max_per_check: usize,
     /// Steps over which a fragment's reference overlap falls to zero.
     pub sibling_decay_steps: usize,
+    /// Largest force a decaying fragment contact may build, as a fraction of the assembly's
+    /// current mean normal contact force.
+    pub sibling_force_cap: f64,
     /// Diameter-index bins.
     pub bins: DiameterBins,
     /// Fewest grains for a bin's own `p(f)`.
@@ -392,6 +395,7 @@ impl Crusher {
                 * std::f64::consts::PI
                 * stream(prm.seed, p.id[k], ANGLE_PURPOSE).random::<f64>();
             let frags = prm.pattern.fragments(r, dirs, angle);
+            let cap = prm.sibling_force_cap > 0.0;
             let first = added.len();
             let mut ids = Vec::new();
             for f in &frags {
@@ -410,7 +414,7 @@ impl Crusher {
                     if ov > 0.0 {
                         seeds.push((
                             (added.id[a], added.id[b]),
-                            decaying(ov, prm.sibling_decay_steps),
+                            decaying(ov, prm.sibling_decay_steps, cap),
                         ));
                     }
                 }
@@ -436,7 +440,7 @@ impl Crusher {
                         let (ia, ib) = (added.id[a], p.id[other]);
                         seeds.push((
                             (ia.min(ib), ia.max(ib)),
-                            decaying(ov, prm.sibling_decay_steps),
+                            decaying(ov, prm.sibling_decay_steps, cap),
                         ));
                     }
                 }
@@ -501,6 +505,7 @@ impl Crusher {
             self.tally[bin].crushed += 1;
         }
         self.events.extend(events);
+        w.reference_force_fraction = prm.sibling_force_cap;
         w.contacts.seeded.extend(seeds);
         w.replace_particles(&keep, &added);
         // The time step follows the smallest (inertial) fragment.
@@ -598,10 +603,13 @@ impl Crusher {
     }
 }
 
-fn decaying(overlap: f64, steps: usize) -> ContactHistory {
+/// History of a contact born overlapping by `overlap` (m): zero force at birth, the overlap
+/// released over `steps`; with `cap`, never pushing harder than the world's reference cap.
+fn decaying(overlap: f64, steps: usize, cap: bool) -> ContactHistory {
     ContactHistory {
         delta_ref: overlap,
         delta_ref_step: overlap / steps.max(1) as f64,
+        capped: cap,
         ..Default::default()
     }
 }

@@ -142,6 +142,9 @@ pub struct World {
     pub last: StepReport,
     /// Time spent per stage.
     pub timers: StageTimers,
+    /// Capped decaying reference overlaps never build more than this fraction of the mean
+    /// normal contact force of the previous step (0 = no cap).
+    pub reference_force_fraction: f64,
     list_ids: Vec<ParticleHandle>,
     chunk_sums: Vec<ChunkSums>,
 }
@@ -172,6 +175,7 @@ impl World {
             energy: EnergyLedger::default(),
             last: StepReport::default(),
             timers: StageTimers::default(),
+            reference_force_fraction: 0.0,
             list_ids: Vec::new(),
             chunk_sums: Vec::new(),
         };
@@ -227,9 +231,12 @@ impl World {
     }
 
     fn compute_pair_forces(&mut self, dt: f64) {
+        // Decaying fragment contacts may push no harder than a fraction of a typical contact now.
+        let mean_force = self.last.pairs.force_sum_n / self.last.pairs.touching.max(1) as f64;
+        let cap = self.reference_force_fraction * mean_force;
         self.last.pairs = self
             .contacts
-            .compute_forces(&self.particles, &self.pair_params, dt);
+            .compute_forces(&self.particles, &self.pair_params, dt, cap);
         self.energy.friction_j += self.last.pairs.friction_j;
         self.energy.viscous_j += self.last.pairs.viscous_j;
         self.energy.stiffening_j += self.last.pairs.stiffening_j;

@@ -103,6 +103,7 @@ pub fn wall_force(
         rel_omega: omega,
         r_eff: r,
         m_eff: m,
+        reference_force_cap: 0.0,
     };
     Some((contact_force(&w.params, &kin, h, dt), branch))
 }

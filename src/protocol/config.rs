@@ -158,7 +158,7 @@ pub struct SampleConfig {
 impl Default for SampleConfig {
     fn default() -> Self {
         SampleConfig {
-            n_particles: 2000,
+            n_particles: 800,
             initial_void_ratio: 0.70,
             void_ratio_tolerance: 0.01,
             preparation_attempts: 4,
@@ -223,7 +223,7 @@ impl Default for LoadingConfig {
             stages_pa: Vec::new(),
             start_pa: 1e5,
             max_pa: 5e7,
-            stages_per_decade: 3,
+            stages_per_decade: 2,
             unload_pa: vec![1e7, 1e6],
         }
     }
@@ -287,7 +287,7 @@ pub struct SolverConfig {
 impl Default for SolverConfig {
     fn default() -> Self {
         SolverConfig {
-            time_step_safety: 0.2,
+            time_step_safety: 0.1,
             density_scaling: 1.0,
             scaling_min_diameter_m: 1.2e-3,
             local_damping: 0.7,
@@ -341,6 +341,9 @@ pub struct CrushingConfig {
     pub max_per_check: usize,
     /// Steps over which the overlap of newborn fragments is released.
     pub sibling_decay_steps: usize,
+    /// Largest force the release may build, as a fraction of the largest normal force the
+    /// parent carried (the decay waits while it would push harder).
+    pub sibling_force_cap: f64,
     /// Diameter-index bins per factor of two.
     pub bins_per_octave: usize,
     /// Lower edge of the first bin, in `I_d`.
@@ -365,9 +368,10 @@ impl Default for CrushingConfig {
             d_ref_m: 2e-3,
             size_exponent: None,
             d_min_m: 0.3e-3,
-            check_interval: 500,
+            check_interval: 2000,
             max_per_check: 50,
-            sibling_decay_steps: 2000,
+            sibling_decay_steps: 20_000,
+            sibling_force_cap: 0.1,
             bins_per_octave: 2,
             lowest_diameter_index: 0.0625,
             n_bins: 12,
@@ -661,6 +665,13 @@ impl Config {
             }
         }
         pos("crushing.lowest_diameter_index", k.lowest_diameter_index)?;
+        if !(k.sibling_force_cap > 0.0 && k.sibling_force_cap <= 1.0) {
+            return Err(bad(
+                "crushing.sibling_force_cap",
+                k.sibling_force_cap,
+                "a fraction, 0 < value <= 1",
+            ));
+        }
         let v = &self.solver;
         range(
             "solver.time_step_safety",

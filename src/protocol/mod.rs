@@ -148,6 +148,7 @@ pub fn crushing_parameters(
         },
         max_per_check: k.max_per_check,
         sibling_decay_steps: k.sibling_decay_steps,
+        sibling_force_cap: k.sibling_force_cap,
         bins: DiameterBins {
             lowest: k.lowest_diameter_index,
             per_octave: k.bins_per_octave,

@@ -17,6 +17,9 @@ pub struct ContactHistory {
     pub delta_ref: f64,
     /// Decrease of `delta_ref` per step, m (the reference overlap falls linearly to zero).
     pub delta_ref_step: f64,
+    /// The decay of `delta_ref` waits while the contact's elastic force would exceed the
+    /// kinematics' `reference_force_cap`.
+    pub capped: bool,
     /// Tangential stiffness of the previous step, N/m (for the energy budget).
     pub tangential_stiffness: f64,
 }
@@ -36,6 +39,8 @@ pub struct ContactKinematics {
     pub r_eff: f64,
     /// Effective (inertial) mass `m*`, kg.
     pub m_eff: f64,
+    /// Largest elastic force a capped decaying reference overlap may build, N (0 = none).
+    pub reference_force_cap: f64,
 }
 
 /// The result of the force law for one contact in one step.
@@ -63,6 +68,17 @@ pub struct ContactForce {
     pub stiffening_work: f64,
     /// Elastic energy released in this step by the decay of the reference overlap, J.
     pub reference_work: f64,
+}
+
+/// Effective overlap (m) at which the elastic normal force is `force` (N).
+#[inline]
+pub fn overlap_at_force(p: &PairParameters, r_eff: f64, force: f64) -> f64 {
+    match p.model {
+        ContactModel::HertzMindlin => {
+            (force / (4.0 / 3.0 * p.e_star * r_eff.sqrt())).powf(2.0 / 3.0)
+        }
+        ContactModel::Linear { kn, .. } => force / kn,
+    }
 }
 
 /// Elastic energy of the normal spring at effective overlap `delta` (m), J (0 when `delta ≤ 0`).
@@ -95,12 +111,21 @@ pub fn contact_force(
     // A decaying reference overlap releases the elastic energy `U(δ − δ_ref,new) − U(δ − δ_ref,old)`.
     let mut reference_work = 0.0;
     if h.delta_ref > 0.0 {
-        let new_ref = (h.delta_ref - h.delta_ref_step).max(0.0);
+        let mut new_ref = (h.delta_ref - h.delta_ref_step).max(0.0);
+        // The decay waits while it would push harder than the cap: fragments held by their
+        // neighbours then press on them no harder than their parent was pressed, instead of
+        // building a huge, stiff overlap that no global time step integrates stably.
+        if h.capped && k.reference_force_cap > 0.0 {
+            new_ref = new_ref
+                .max(k.overlap - overlap_at_force(p, k.r_eff, k.reference_force_cap))
+                .min(h.delta_ref);
+        }
         reference_work = normal_energy(p, k.r_eff, k.overlap - new_ref)
             - normal_energy(p, k.r_eff, k.overlap - h.delta_ref);
         h.delta_ref = new_ref;
         if new_ref == 0.0 {
             h.delta_ref_step = 0.0;
+            h.capped = false;
         }
     }
     let delta = k.overlap - h.delta_ref;
@@ -233,6 +258,7 @@ mod tests {
             rel_omega: DVec3::ZERO,
             r_eff: 0.25e-3,
             m_eff: 1e-6,
+            reference_force_cap: 0.0,
         }
     }
 

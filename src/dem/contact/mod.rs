@@ -185,12 +185,14 @@ impl ContactSet {
     }
 
     /// The pair force stage: evaluates every candidate pair, stores its force and torques,
-    /// and returns the step's totals (summed in a fixed order).
+    /// and returns the step's totals (summed in a fixed order). `reference_force_cap` (N) bounds
+    /// the force that capped decaying reference overlaps may build.
     pub fn compute_forces(
         &mut self,
         p: &ParticleSet,
         params: &PairParameters,
         dt: f64,
+        reference_force_cap: f64,
     ) -> PairTotals {
         let (pi, pj) = (&self.i, &self.j);
         self.history
@@ -206,7 +208,8 @@ impl ContactSet {
                 let mut t = PairTotals::default();
                 for k in 0..hist.len() {
                     let (a, b) = (pi[base + k] as usize, pj[base + k] as usize);
-                    let (f, ca, cb) = pair_force(p, a, b, params, &mut hist[k], dt);
+                    let (f, ca, cb) =
+                        pair_force(p, a, b, params, &mut hist[k], dt, reference_force_cap);
                     force[k] = f.force;
                     ti[k] = ca.cross(f.force) + f.rolling_torque;
                     tj[k] = cb.cross(-f.force) - f.rolling_torque;
@@ -288,6 +291,7 @@ fn pair_force(
     params: &PairParameters,
     h: &mut ContactHistory,
     dt: f64,
+    reference_force_cap: f64,
 ) -> (ContactForce, DVec3, DVec3) {
     let (n, overlap, ca, cb) = pair_geometry(p.pos[a], p.radius[a], p.pos[b], p.radius[b]);
     if overlap <= 0.0 {
@@ -302,6 +306,7 @@ fn pair_force(
         rel_omega: p.omega[a] - p.omega[b],
         r_eff: effective_radius(p.radius[a], p.radius[b]),
         m_eff: effective_mass(p.inertial_mass[a], p.inertial_mass[b]),
+        reference_force_cap,
     };
     (contact_force(params, &kin, h, dt), ca, cb)
 }

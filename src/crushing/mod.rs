@@ -96,8 +96,6 @@ pub struct GrainMemory {
     pub sigma_t_max: f64,
     /// Strength drawn at birth, Pa.
     pub strength: f64,
-    /// Step until which its contacts with siblings are still decaying.
-    pub decaying_until: u64,
 }
 
 /// One crushing event.
@@ -236,19 +234,18 @@ impl Crusher {
             params,
         };
         for k in 0..p.len() {
-            c.remember_newborn(p.id[k], 2.0 * p.radius[k], 0);
+            c.remember_newborn(p.id[k], 2.0 * p.radius[k]);
         }
         c
     }
 
-    fn remember_newborn(&mut self, id: u64, d: f64, decaying_until: u64) {
+    fn remember_newborn(&mut self, id: u64, d: f64) {
         let u: f64 = stream(self.params.seed, id, STRENGTH_PURPOSE).random();
         let strength = self.params.strength.draw(d, 1.0 - u);
         self.memory.insert(
             id,
             GrainMemory {
                 strength,
-                decaying_until,
                 ..Default::default()
             },
         );
@@ -387,6 +384,8 @@ impl Crusher {
         };
         let mut seeds = Vec::new();
         let mut events = Vec::new();
+        // Where each parent's fragments start in `added`.
+        let mut ranges: HashMap<usize, usize> = HashMap::new();
         for &(k, g) in parents {
             keep[k] = false;
             let (x, r, v, om) = (p.pos[k], p.radius[k], p.vel[k], p.omega[k]);
@@ -397,6 +396,7 @@ impl Crusher {
             let frags = prm.pattern.fragments(r, dirs, angle);
             let cap = prm.sibling_force_cap > 0.0;
             let first = added.len();
+            ranges.insert(k, first);
             let mut ids = Vec::new();
             for f in &frags {
                 let id = added.push(x + f.offset, f.radius, prm.density);
@@ -419,20 +419,19 @@ impl Crusher {
                     }
                 }
             }
-            // ... and so are their contacts with neighbours still decaying from an earlier birth.
+            // ... and so are their contacts with neighbours the parent itself was still being
+            // separated from (its siblings, or fragments of a neighbour): the fragments take the
+            // parent's place in that decay. Every other neighbour overlaps a fragment no more
+            // than it overlapped the parent, so those contacts start plain.
             for (pair, _) in w.contacts.pairs_of(k) {
+                if w.contacts.history[pair].delta_ref <= 0.0 {
+                    continue;
+                }
                 let other = if w.contacts.i[pair] as usize == k {
                     w.contacts.j[pair]
                 } else {
                     w.contacts.i[pair]
                 } as usize;
-                let busy = self
-                    .memory
-                    .get(&p.id[other])
-                    .is_some_and(|m| m.decaying_until > now);
-                if !busy {
-                    continue;
-                }
                 for a in first..added.len() {
                     let ov =
                         added.radius[a] + p.radius[other] - (added.pos[a] - p.pos[other]).length();
@@ -474,6 +473,40 @@ impl Crusher {
                 mass_lost_kg: mass_lost,
             });
         }
+        // Two parents crushing together that were still being separated: their fragments too.
+        let end_of = |k: usize| -> usize {
+            ranges
+                .values()
+                .filter(|&&s| s > ranges[&k])
+                .min()
+                .copied()
+                .unwrap_or(added.len())
+        };
+        for &(k, _) in parents {
+            for (pair, _) in w.contacts.pairs_of(k) {
+                let (a0, b0) = (w.contacts.i[pair] as usize, w.contacts.j[pair] as usize);
+                let other = if a0 == k { b0 } else { a0 };
+                if other <= k
+                    || w.contacts.history[pair].delta_ref <= 0.0
+                    || !ranges.contains_key(&other)
+                {
+                    continue;
+                }
+                for a in ranges[&k]..end_of(k) {
+                    for b in ranges[&other]..end_of(other) {
+                        let ov = added.radius[a] + added.radius[b]
+                            - (added.pos[a] - added.pos[b]).length();
+                        if ov > 0.0 {
+                            let (ia, ib) = (added.id[a], added.id[b]);
+                            seeds.push((
+                                (ia.min(ib), ia.max(ib)),
+                                decaying(ov, prm.sibling_decay_steps, prm.sibling_force_cap > 0.0),
+                            ));
+                        }
+                    }
+                }
+            }
+        }
         added.apply_density_scaling(prm.scaling.0, 0.5 * prm.scaling.1, prm.density);
         // Fragments' kinetic energy (inertial masses) completes each event's change.
         let mut a = 0;
@@ -485,11 +518,7 @@ impl Crusher {
             }
         }
         for a in 0..added.len() {
-            self.remember_newborn(
-                added.id[a],
-                2.0 * added.radius[a],
-                now + prm.sibling_decay_steps as u64,
-            );
+            self.remember_newborn(added.id[a], 2.0 * added.radius[a]);
         }
         for &(k, _) in parents {
             self.memory.remove(&w.particles.id[k]);

@@ -222,7 +222,7 @@ impl Default for LoadingConfig {
         LoadingConfig {
             stages_pa: Vec::new(),
             start_pa: 1e5,
-            max_pa: 5e7,
+            max_pa: 4e7,
             stages_per_decade: 2,
             unload_pa: vec![1e7, 1e6],
         }

@@ -641,16 +641,17 @@ impl Config {
             GradingKind::Table => g.sieve_m.last().copied(),
             GradingKind::File => None,
         };
-        if let Some(d) = d_largest {
-            if k.criterion != Criterion::None && k.d_min_m >= d {
-                return Err(bad(
-                    "crushing.d_min_m",
-                    k.d_min_m,
-                    &format!(
-                        "a comminution limit in m below the largest grain ({d:e} m), or nothing can crush"
-                    ),
-                ));
-            }
+        if let Some(d) = d_largest
+            && k.criterion != Criterion::None
+            && k.d_min_m >= d
+        {
+            return Err(bad(
+                "crushing.d_min_m",
+                k.d_min_m,
+                &format!(
+                    "a comminution limit in m below the largest grain ({d:e} m), or nothing can crush"
+                ),
+            ));
         }
         for (field, v) in [
             ("crushing.check_interval", k.check_interval),

@@ -4,6 +4,7 @@ use super::{Failure, init_threads};
 use crate::io::output::RunOutput;
 use crate::io::{packing, read_config, resolve_grading};
 use crate::protocol::config::Config;
+use crate::protocol::oedometer::StageProgress;
 use crate::protocol::{OedometerTest, bench, estimate};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
@@ -27,6 +28,32 @@ fn default_out_dir() -> PathBuf {
         k += 1;
     }
     dir
+}
+
+/// Shows a stage's progress on the bar, or without a terminal (logs, CI), where the bar is
+/// hidden, as a line every 50 checks.
+fn progress_reporter(bar: ProgressBar, plain: bool) -> impl FnMut(&StageProgress) {
+    let mut checks = 0usize;
+    move |p: &StageProgress| {
+        let what = if p.stage == 0 {
+            "seating".to_string()
+        } else {
+            format!("stage {} (target {:.3} MPa)", p.stage, p.target_pa / 1e6)
+        };
+        let msg = format!(
+            "{what}: step {}, σ_top {:.4} MPa, e {:.4}, unbalanced {:.1e}",
+            p.steps,
+            p.state.sigma_top_pa / 1e6,
+            p.state.void_ratio,
+            p.state.unbalanced_force_ratio
+        );
+        bar.set_position(p.stage as u64);
+        checks += 1;
+        if plain && checks.is_multiple_of(50) {
+            eprintln!("{msg}");
+        }
+        bar.set_message(msg);
+    }
 }
 
 /// `grainbreak run`.
@@ -64,21 +91,9 @@ pub fn run(
     let started = Instant::now();
     // Without a terminal (logs, CI) the bar is hidden: print a line every few checks instead.
     let plain = !std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let b = bar.clone();
-    let mut checks = 0usize;
-    let mut seat = move |p: &crate::protocol::oedometer::StageProgress| {
-        let msg = format!(
-            "preparing: step {}, σ_top {:.4} MPa, e {:.4}, unbalanced {:.1e}",
-            p.steps,
-            p.state.sigma_top_pa / 1e6,
-            p.state.void_ratio,
-            p.state.unbalanced_force_ratio
-        );
-        checks += 1;
-        if plain && checks.is_multiple_of(50) {
-            eprintln!("{msg}");
-        }
-        b.set_message(msg);
+    let mut seat = progress_reporter(bar.clone(), plain);
+    let mut seat = move |p: &StageProgress| {
+        seat(p);
         Ok(())
     };
     let mut test = OedometerTest::prepare(&cfg, &grading, pack, &mut seat).map_err(Failure::run)?;
@@ -88,24 +103,7 @@ pub fn run(
         &test.world.particles.radius,
     )
     .map_err(Failure::run)?;
-    let b = bar.clone();
-    let mut checks = 0usize;
-    output.on_progress = Box::new(move |p| {
-        b.set_position(p.stage as u64);
-        let msg = format!(
-            "target {:.3} MPa: step {}, σ_top {:.4} MPa, e {:.4}, unbalanced {:.1e}",
-            p.target_pa / 1e6,
-            p.steps,
-            p.state.sigma_top_pa / 1e6,
-            p.state.void_ratio,
-            p.state.unbalanced_force_ratio
-        );
-        checks += 1;
-        if plain && checks.is_multiple_of(50) {
-            eprintln!("stage {}: {msg}", p.stage);
-        }
-        b.set_message(msg);
-    });
+    output.on_progress = Box::new(progress_reporter(bar.clone(), plain));
     let steps_before = test.world.step;
     let result = test.run(&mut output);
     bar.finish_and_clear();

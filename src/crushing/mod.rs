@@ -645,25 +645,15 @@ fn decaying(overlap: f64, steps: usize, cap: bool) -> ContactHistory {
 
 /// Elastic energy stored in the contacts of particle `k` (pairs and walls), J.
 fn particle_elastic_energy(w: &World, k: usize) -> f64 {
-    let p = &w.particles;
-    let c = &w.contacts;
-    let mut e = 0.0;
-    for (pair, _) in c.pairs_of(k) {
-        e += pair_energy(w, pair);
-    }
-    let nw = w.walls.len();
-    for (wi, wall) in w.walls.iter().enumerate() {
-        let h = &w.wall_history[k * nw + wi];
-        let (_, dist) = wall.normal_and_distance(p.pos[k]);
-        e += crate::dem::contact::law::normal_energy(
-            &wall.params,
-            p.radius[k],
-            p.radius[k] - dist - h.delta_ref,
-        ) + 0.5 * h.tangential_stiffness * h.shear.length_squared();
-    }
-    e
+    w.contacts
+        .pairs_of(k)
+        .map(|(pair, _)| pair_energy(w, pair))
+        .sum::<f64>()
+        + wall_energy(w, k)
 }
 
+/// Elastic energy of pair `pair`: the normal spring on `δ − δ_ref` and the tangential spring at
+/// its last stiffness, J.
 fn pair_energy(w: &World, pair: usize) -> f64 {
     let p = &w.particles;
     let c = &w.contacts;
@@ -675,24 +665,32 @@ fn pair_energy(w: &World, pair: usize) -> f64 {
         + 0.5 * h.tangential_stiffness * h.shear.length_squared()
 }
 
+/// Elastic energy of particle `k`'s wall contacts, J.
+fn wall_energy(w: &World, k: usize) -> f64 {
+    let p = &w.particles;
+    let nw = w.walls.len();
+    w.walls
+        .iter()
+        .enumerate()
+        .map(|(wi, wall)| {
+            let h = &w.wall_history[k * nw + wi];
+            let (_, dist) = wall.normal_and_distance(p.pos[k]);
+            crate::dem::contact::law::normal_energy(
+                &wall.params,
+                p.radius[k],
+                p.radius[k] - dist - h.delta_ref,
+            ) + 0.5 * h.tangential_stiffness * h.shear.length_squared()
+        })
+        .sum()
+}
+
 /// Elastic energy stored in every contact at the current positions and histories, J (normal
 /// springs on `δ − δ_ref`, tangential springs at their last stiffness). Used around a
 /// replacement, where the stored energy jumps.
 pub fn stored_elastic_energy(w: &World) -> f64 {
     let pairs: f64 = (0..w.contacts.len()).map(|k| pair_energy(w, k)).sum();
-    let p = &w.particles;
-    let nw = w.walls.len();
-    let mut walls = 0.0;
-    for k in 0..p.len() {
-        for (wi, wall) in w.walls.iter().enumerate() {
-            let h = &w.wall_history[k * nw + wi];
-            let (_, dist) = wall.normal_and_distance(p.pos[k]);
-            walls += crate::dem::contact::law::normal_energy(
-                &wall.params,
-                p.radius[k],
-                p.radius[k] - dist - h.delta_ref,
-            ) + 0.5 * h.tangential_stiffness * h.shear.length_squared();
-        }
-    }
-    pairs + walls
+    pairs
+        + (0..w.particles.len())
+            .map(|k| wall_energy(w, k))
+            .sum::<f64>()
 }

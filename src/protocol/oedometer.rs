@@ -252,6 +252,10 @@ pub fn run_stage(
         w.walls[TOP].velocity = DVec3::new(0.0, 0.0, vz);
         w.step()?;
         steps += 1;
+        if ctl.crush_interval > 0 && steps.is_multiple_of(ctl.crush_interval) {
+            let sigma_v = measure(w, cell, solid_volume).sigma_v_pa;
+            crush(w, sigma_v, false);
+        }
         if steps.is_multiple_of(ctl.check_interval) {
             let state = measure(w, cell, solid_volume);
             check_inside(w, cell)?;

@@ -41,6 +41,16 @@ pub struct Wall {
 }
 
 impl Wall {
+    /// A plane at rest through `point` (m) with unit `normal` pointing towards the particles.
+    pub fn plane(name: &str, point: DVec3, normal: DVec3, params: PairParameters) -> Wall {
+        Wall {
+            name: name.into(),
+            shape: WallShape::Plane { point, normal },
+            velocity: DVec3::ZERO,
+            params,
+        }
+    }
+
     /// Moves the wall by `velocity · dt`.
     pub fn advance(&mut self, dt: f64) {
         if let WallShape::Plane { point, .. } = &mut self.shape {

@@ -4,7 +4,7 @@
 //! fixed time step 1e-6 s, skin 0.1 mm, no numerical damping.
 
 use crate::dem::materials::{ContactModel, Material, PairParameters};
-use crate::dem::{ParticleSet, SolverParameters, Wall, WallShape, World};
+use crate::dem::{ParticleSet, SolverParameters, Wall, World};
 use crate::math::DVec3;
 use std::time::Instant;
 
@@ -61,10 +61,8 @@ pub fn bench_world(rows: &[[f64; 4]], tiles: usize) -> World {
     let params = PairParameters::new(ContactModel::HertzMindlin, &m, &m, 0.5, 0.5, 0.0);
     let l = BOX_SIDE_M * tiles as f64;
     let plane = |name: &str, point: DVec3, normal: DVec3, v: f64| Wall {
-        name: name.into(),
-        shape: WallShape::Plane { point, normal },
         velocity: DVec3::new(0.0, 0.0, v),
-        params,
+        ..Wall::plane(name, point, normal, params)
     };
     let walls = vec![
         plane("x0", DVec3::ZERO, DVec3::X, 0.0),

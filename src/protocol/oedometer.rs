@@ -34,24 +34,8 @@ impl Cell {
     /// The three walls with the top platen at height `top_z` (m).
     pub fn walls(&self, top_z: f64) -> Vec<Wall> {
         vec![
-            Wall {
-                name: "bottom".into(),
-                shape: WallShape::Plane {
-                    point: DVec3::ZERO,
-                    normal: DVec3::Z,
-                },
-                velocity: DVec3::ZERO,
-                params: self.platen,
-            },
-            Wall {
-                name: "top".into(),
-                shape: WallShape::Plane {
-                    point: DVec3::new(0.0, 0.0, top_z),
-                    normal: -DVec3::Z,
-                },
-                velocity: DVec3::ZERO,
-                params: self.platen,
-            },
+            Wall::plane("bottom", DVec3::ZERO, DVec3::Z, self.platen),
+            Wall::plane("top", DVec3::new(0.0, 0.0, top_z), -DVec3::Z, self.platen),
             Wall {
                 name: "ring".into(),
                 shape: WallShape::CylinderInside {

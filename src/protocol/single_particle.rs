@@ -7,7 +7,7 @@ use crate::analysis::stress::particle_stress_states;
 use crate::crushing::strength::WeibullStrength;
 use crate::crushing::tensile::{TensileMeasure, tensile_stress};
 use crate::dem::materials::{ContactModel, Material, PairParameters, rayleigh_time_step};
-use crate::dem::{ParticleSet, SolverParameters, Wall, WallShape, World};
+use crate::dem::{ParticleSet, SolverParameters, Wall, World};
 use crate::math::{DVec3, stream};
 use rand::RngExt;
 
@@ -61,26 +61,9 @@ impl SingleParticleTest {
         let e_star = pair.e_star;
         let delta = (f_fail / (4.0 / 3.0 * e_star * r.sqrt())).powf(2.0 / 3.0);
         let v = 2.0 * delta / (2000.0 * dt);
-        let walls = vec![
-            Wall {
-                name: "bottom".into(),
-                shape: WallShape::Plane {
-                    point: DVec3::ZERO,
-                    normal: DVec3::Z,
-                },
-                velocity: DVec3::ZERO,
-                params: pair,
-            },
-            Wall {
-                name: "top".into(),
-                shape: WallShape::Plane {
-                    point: DVec3::new(0.0, 0.0, d),
-                    normal: -DVec3::Z,
-                },
-                velocity: DVec3::new(0.0, 0.0, -v),
-                params: pair,
-            },
-        ];
+        let mut top = Wall::plane("top", DVec3::new(0.0, 0.0, d), -DVec3::Z, pair);
+        top.velocity = DVec3::new(0.0, 0.0, -v);
+        let walls = vec![Wall::plane("bottom", DVec3::ZERO, DVec3::Z, pair), top];
         let solver = SolverParameters {
             dt,
             gravity: DVec3::ZERO,

@@ -48,6 +48,15 @@ pub struct EnergyLedger {
     pub stiffening_j: f64,
 }
 
+impl EnergyLedger {
+    /// External work − (stored + dissipated), J, for stored elastic and kinetic energies (J)
+    /// measured from the same origin as the ledger.
+    pub fn residual(&self, elastic_j: f64, kinetic_j: f64) -> f64 {
+        self.boundary_work_j + self.gravity_work_j + self.replacement_j + self.stiffening_j
+            - (elastic_j + kinetic_j + self.friction_j + self.viscous_j + self.local_damping_j)
+    }
+}
+
 /// Measurements of the last step.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct StepReport {
@@ -389,13 +398,8 @@ impl World {
 
     /// Energy balance residual: external work − (stored + dissipated), J.
     pub fn energy_residual(&self) -> f64 {
-        let e = &self.energy;
-        e.boundary_work_j + e.gravity_work_j + e.replacement_j + e.stiffening_j
-            - (self.elastic_energy()
-                + self.kinetic_energy()
-                + e.friction_j
-                + e.viscous_j
-                + e.local_damping_j)
+        self.energy
+            .residual(self.elastic_energy(), self.kinetic_energy())
     }
 
     /// Removes the particles with `keep[i] == false` and appends `added` (already sized and

@@ -429,8 +429,7 @@ impl OedometerTest {
         let e = &w.energy;
         let elastic = w.elastic_energy() - self.baseline_elastic;
         let kinetic = w.kinetic_energy() - self.baseline_kinetic;
-        let residual = e.boundary_work_j + e.gravity_work_j + e.replacement_j + e.stiffening_j
-            - (elastic + kinetic + e.friction_j + e.viscous_j + e.local_damping_j);
+        let residual = e.residual(elastic, kinetic);
         EnergyRow {
             boundary_work_j: e.boundary_work_j,
             gravity_work_j: e.gravity_work_j,

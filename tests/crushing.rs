@@ -3,7 +3,7 @@
 
 use grainbreak::analysis::stress::particle_stress_states;
 use grainbreak::analysis::weibull::fit_weibull;
-use grainbreak::crushing::criterion::{CheckedGrain, Criterion, decide};
+use grainbreak::crushing::criterion::{CheckedGrain, Criterion, HazardGrid, decide};
 use grainbreak::crushing::fragments::FragmentPattern;
 use grainbreak::crushing::strength::WeibullStrength;
 use grainbreak::crushing::tensile::{TensileMeasure, tensile_stress};
@@ -147,6 +147,9 @@ fn weak_params(pattern: FragmentPattern) -> CrushingParameters {
             count: 12,
         },
         min_bin_count: 30,
+        hazard_grid: HazardGrid {
+            levels_per_decade: 50.0,
+        },
         d50_fixed: None,
         seed: 9,
         density: 2650.0,
@@ -262,6 +265,9 @@ fn weibull_strength_crushes_sum_w_in_expectation() {
         &grains,
         1,
         &s,
+        HazardGrid {
+            levels_per_decade: 50.0,
+        },
         2e6,
         &[0.0],
         30,

@@ -4,6 +4,7 @@
 use super::strength::WeibullStrength;
 use crate::math::stream;
 use rand::RngExt;
+use rayon::prelude::*;
 
 /// Which criterion decides.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -121,21 +122,106 @@ pub fn bin_distributions(
         .collect()
 }
 
-/// Hazard of a grain: `h = ∫ p(f) [1 − S(f σ_v)/S(f σ_prev)] df`, the mean over `dist`.
-pub fn hazard(
-    dist: &[f64],
-    strength: &WeibullStrength,
-    d: f64,
-    sigma_v: f64,
-    sigma_prev: f64,
-) -> f64 {
-    if sigma_v <= sigma_prev || dist.is_empty() {
-        return 0.0;
+/// How the hazard between two checks is integrated over `σ_v` (Pa).
+///
+/// SCIENCE.md §4's `h = ∫ p(f) [1 − S(f σ_v)/S(f σ_prev)] df` treats each grain's `f` as
+/// persistent from `σ_prev` to `σ_v`. It is not in an oedometer (ΣH/ΣW ≈ 0.3 in
+/// `docs/check_interval_study.md`), and because `1 − e^{−x}` is concave the sum of the hazards
+/// over several short intervals is larger than the hazard over their union: the expected count
+/// then depends on how often crushing is checked. With a grid, `f` persists within one level of a
+/// fixed logarithmic stress grid (levels `10^{j/n}` Pa) and is redrawn from `p(f)` at each level,
+/// so the survival `G(σ)` is one function and `h = 1 − G(σ_v)/G(σ_prev)` composes exactly over
+/// any sequence of checks. Between two consecutive levels it is the formula of SCIENCE.md §4.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HazardGrid {
+    /// Levels per decade of `σ_v`; 0 = no grid (the single-interval formula).
+    pub levels_per_decade: f64,
+}
+
+/// Below this `max f^m (σ/σ₀)^m` the exponentials are linear to 1e-12 and `ln G` is summed in
+/// closed form, which spares the levels far below the grains' strength.
+const LINEAR_BELOW: f64 = 1e-6;
+
+/// A bin's `p(f)` as the values of `f^m` that stand for it.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PowerDistribution {
+    /// `f^m` of each point.
+    pub fm: Vec<f64>,
+    /// Their mean.
+    pub mean: f64,
+    /// Their largest.
+    pub max: f64,
+}
+
+impl PowerDistribution {
+    /// From the `f` values of a bin and the Weibull modulus `m`.
+    pub fn new(f: &[f64], m: f64) -> Self {
+        let fm: Vec<f64> = f.iter().map(|x| x.max(0.0).powf(m)).collect();
+        let mean = fm.iter().sum::<f64>() / fm.len().max(1) as f64;
+        let max = fm.iter().copied().fold(0.0, f64::max);
+        PowerDistribution { fm, mean, max }
     }
-    dist.iter()
-        .map(|&f| strength.conditional_failure(f * sigma_v, f * sigma_prev, d))
-        .sum::<f64>()
-        / dist.len() as f64
+
+    /// `ln mean_f exp(−f^m x)`, without underflow (log-sum-exp about the smallest term).
+    fn ln_mean_exp(&self, x: f64) -> f64 {
+        let lo = self.fm.iter().copied().fold(f64::INFINITY, f64::min);
+        let s: f64 = self.fm.iter().map(|&a| (-(a - lo) * x).exp()).sum();
+        -lo * x + (s / self.fm.len() as f64).ln()
+    }
+}
+
+impl HazardGrid {
+    /// Hazard of a grain of diameter `d` (m) that survived `sigma_prev` and now sees `sigma_v`
+    /// (Pa): 0 when `sigma_v <= sigma_prev`.
+    pub fn hazard(
+        &self,
+        dist: &PowerDistribution,
+        strength: &WeibullStrength,
+        d: f64,
+        sigma_v: f64,
+        sigma_prev: f64,
+    ) -> f64 {
+        if sigma_v <= sigma_prev || dist.fm.is_empty() {
+            return 0.0;
+        }
+        let (s0, m) = (strength.sigma0(d), strength.modulus);
+        let u = |s: f64| (s.max(0.0) / s0).powf(m);
+        if self.levels_per_decade <= 0.0 {
+            let (a, b) = (u(sigma_prev), u(sigma_v));
+            return dist
+                .fm
+                .iter()
+                .map(|&fm| -(-(fm * (b - a))).exp_m1())
+                .sum::<f64>()
+                / dist.fm.len() as f64;
+        }
+        let n = self.levels_per_decade;
+        let mut ln_g = 0.0;
+        let mut lo = sigma_prev.max(0.0);
+        if dist.max > 0.0 {
+            let s_lin = s0 * (LINEAR_BELOW / dist.max).powf(1.0 / m);
+            if lo < s_lin {
+                let top = s_lin.min(sigma_v);
+                ln_g -= dist.mean * (u(top) - u(lo));
+                lo = top;
+            }
+        } else {
+            return 0.0;
+        }
+        while lo < sigma_v {
+            // The level [g_j, g_{j+1}) that holds `lo`, robust to round-off at a level.
+            let mut j = (n * lo.log10()).floor();
+            if 10f64.powf((j + 1.0) / n) <= lo {
+                j += 1.0;
+            }
+            let g = 10f64.powf(j / n);
+            let hi = 10f64.powf((j + 1.0) / n).min(sigma_v);
+            let ug = u(g);
+            ln_g += dist.ln_mean_exp(u(hi) - ug) - dist.ln_mean_exp(u(lo) - ug);
+            lo = hi;
+        }
+        -ln_g.min(0.0).exp_m1()
+    }
 }
 
 /// Decides who crushes at check number `check_no` under `sigma_v` (Pa). `carried[k]` is the
@@ -146,6 +232,7 @@ pub fn decide(
     grains: &[CheckedGrain],
     n_bins: usize,
     strength: &WeibullStrength,
+    grid: HazardGrid,
     sigma_v: f64,
     carried: &[f64],
     min_count: usize,
@@ -153,10 +240,14 @@ pub fn decide(
     check_no: u64,
 ) -> CheckOutcome {
     let n = grains.len();
-    let dists = bin_distributions(grains, n_bins, min_count);
-    let hazard_of: Vec<f64> = grains
+    let dists: Vec<PowerDistribution> = bin_distributions(grains, n_bins, min_count)
         .iter()
-        .map(|g| hazard(&dists[g.bin], strength, g.diameter, sigma_v, g.sigma_prev))
+        .map(|f| PowerDistribution::new(f, strength.modulus))
+        .collect();
+    // A newborn's hazard walks the grid from far below its strength: worth the threads.
+    let hazard_of: Vec<f64> = grains
+        .par_iter()
+        .map(|g| grid.hazard(&dists[g.bin], strength, g.diameter, sigma_v, g.sigma_prev))
         .collect();
     let weight: Vec<f64> = grains
         .iter()
@@ -232,6 +323,11 @@ pub fn decide(
 mod tests {
     use super::*;
 
+    /// The single-interval formula of SCIENCE.md §4, for the tests of the sharing.
+    const SINGLE: HazardGrid = HazardGrid {
+        levels_per_decade: 0.0,
+    };
+
     fn strength() -> WeibullStrength {
         WeibullStrength {
             modulus: 3.0,
@@ -271,6 +367,7 @@ mod tests {
             &grains,
             1,
             &w,
+            SINGLE,
             sv,
             &[0.0],
             1,
@@ -307,6 +404,7 @@ mod tests {
                 &grains,
                 1,
                 &w,
+                SINGLE,
                 sv,
                 &[0.0],
                 1,
@@ -353,6 +451,7 @@ mod tests {
             &grains,
             1,
             &w,
+            SINGLE,
             sv,
             &[0.5],
             1,
@@ -370,6 +469,7 @@ mod tests {
             &grains,
             1,
             &w,
+            SINGLE,
             sv,
             &[0.2],
             1,
@@ -391,6 +491,7 @@ mod tests {
             &grains,
             1,
             &w,
+            SINGLE,
             sv,
             &[0.0],
             1,
@@ -413,5 +514,69 @@ mod tests {
         assert_eq!(d[0].len(), 10);
         assert_eq!(d[1].len(), 8);
         assert_eq!(d[2].len(), 8);
+    }
+
+    /// Between two consecutive grid levels the grid's hazard is SCIENCE.md §4's formula.
+    #[test]
+    fn grid_hazard_within_one_level_is_the_formula() {
+        let w = strength();
+        let grid = HazardGrid {
+            levels_per_decade: 50.0,
+        };
+        let f = [0.4, 0.9, 1.7, 2.5, 4.0];
+        let dist = PowerDistribution::new(&f, w.modulus);
+        let (a, b) = (10f64.powf(331.0 / 50.0), 10f64.powf(332.0 / 50.0));
+        let by_hand = f
+            .iter()
+            .map(|f: &f64| 1.0 - (-(f.powi(3)) * (b.powi(3) - a.powi(3)) / 1e21).exp())
+            .sum::<f64>()
+            / 5.0;
+        let h = grid.hazard(&dist, &w, 1e-3, b, a);
+        assert!((h - by_hand).abs() < 1e-12 * by_hand, "{h} vs {by_hand}");
+    }
+
+    /// The survival composes: checking at σ_b on the way from σ_a to σ_c changes nothing,
+    /// `(1 − h_ac) = (1 − h_ab)(1 − h_bc)`, for any σ_b, newborns (σ_a = 0) included. Without the
+    /// grid the two-step hazard is larger (concavity of `1 − e^{−x}`).
+    #[test]
+    fn grid_hazard_does_not_depend_on_where_checks_fall() {
+        let w = strength();
+        let grid = HazardGrid {
+            levels_per_decade: 50.0,
+        };
+        let f: Vec<f64> = (0..60).map(|k| 0.1 + 0.07 * k as f64).collect();
+        let dist = PowerDistribution::new(&f, w.modulus);
+        for &(a, c) in &[(0.0, 8e6), (2e6, 9e6), (3.3e6, 3.4e6)] {
+            let whole = grid.hazard(&dist, &w, 1e-3, c, a);
+            assert!(whole > 0.0 && whole < 1.0);
+            for t in [0.013, 0.25, 0.5, 0.77, 0.999] {
+                let b = a + t * (c - a);
+                let two = 1.0
+                    - (1.0 - grid.hazard(&dist, &w, 1e-3, b, a))
+                        * (1.0 - grid.hazard(&dist, &w, 1e-3, c, b));
+                assert!((two - whole).abs() < 1e-12, "{a} {b} {c}: {two} vs {whole}");
+            }
+        }
+        let (a, b, c) = (2e6, 5e6, 9e6);
+        let single = |hi, lo| SINGLE.hazard(&dist, &w, 1e-3, hi, lo);
+        let two = 1.0 - (1.0 - single(b, a)) * (1.0 - single(c, b));
+        assert!(two > single(c, a) * 1.01, "{two} vs {}", single(c, a));
+    }
+
+    /// Far below the grains' strength the hazard is `⟨f^m⟩ (σ_v^m − σ_prev^m)/σ₀^m`, and it
+    /// is 0 on unloading.
+    #[test]
+    fn grid_hazard_limits() {
+        let w = strength();
+        let grid = HazardGrid {
+            levels_per_decade: 50.0,
+        };
+        let f = [0.5, 1.0, 2.0];
+        let dist = PowerDistribution::new(&f, w.modulus);
+        let mean_fm: f64 = (0.125 + 1.0 + 8.0) / 3.0;
+        let h = grid.hazard(&dist, &w, 1e-3, 1e4, 0.0);
+        let lin = -(-mean_fm * 1e12 / 1e21).exp_m1();
+        assert!((h - lin).abs() < 1e-14 * lin, "{h} vs {lin}");
+        assert_eq!(grid.hazard(&dist, &w, 1e-3, 4e6, 5e6), 0.0);
     }
 }

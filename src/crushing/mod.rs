@@ -75,6 +75,8 @@ pub struct CrushingParameters {
     pub bins: DiameterBins,
     /// Fewest grains for a bin's own `p(f)`.
     pub min_bin_count: usize,
+    /// Stress grid of the joint-probability hazard.
+    pub hazard_grid: criterion::HazardGrid,
     /// `d₅₀` for `I_d`, m; `None` = the current grading's.
     pub d50_fixed: Option<f64>,
     /// Run seed.
@@ -314,6 +316,7 @@ impl Crusher {
             &grains,
             self.params.bins.count,
             &self.params.strength,
+            self.params.hazard_grid,
             sigma_v,
             &self.carried,
             self.params.min_bin_count,

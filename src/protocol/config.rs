@@ -352,6 +352,10 @@ pub struct CrushingConfig {
     pub n_bins: usize,
     /// Fewest grains for a bin's own `p(f)`; smaller bins borrow from their neighbours.
     pub min_bin_count: usize,
+    /// Levels per decade of `σ_v` of the grid on which the joint-probability hazard is
+    /// integrated (each grain's `f` persists within a level); 0 = SCIENCE.md §4's
+    /// single-interval formula, whose result depends on `check_interval`.
+    pub hazard_levels_per_decade: f64,
     /// `current` or `initial`.
     pub d50_reference: D50Reference,
 }
@@ -376,6 +380,7 @@ impl Default for CrushingConfig {
             lowest_diameter_index: 0.0625,
             n_bins: 12,
             min_bin_count: 30,
+            hazard_levels_per_decade: 50.0,
             d50_reference: D50Reference::Current,
         }
     }
@@ -666,6 +671,15 @@ impl Config {
             }
         }
         pos("crushing.lowest_diameter_index", k.lowest_diameter_index)?;
+        if !(k.hazard_levels_per_decade == 0.0
+            || (1.0..=1000.0).contains(&k.hazard_levels_per_decade))
+        {
+            return Err(bad(
+                "crushing.hazard_levels_per_decade",
+                k.hazard_levels_per_decade,
+                "0 (no grid) or 1 <= value <= 1000 (default 50)",
+            ));
+        }
         if !(k.sibling_force_cap > 0.0 && k.sibling_force_cap <= 1.0) {
             return Err(bad(
                 "crushing.sibling_force_cap",

@@ -155,6 +155,9 @@ pub fn crushing_parameters(
             count: k.n_bins,
         },
         min_bin_count: k.min_bin_count,
+        hazard_grid: crate::crushing::criterion::HazardGrid {
+            levels_per_decade: k.hazard_levels_per_decade,
+        },
         d50_fixed: (k.d50_reference == D50Reference::Initial).then_some(d50),
         seed: c.solver.seed,
         density: c.material.density_kg_m3,

@@ -1,5 +1,8 @@
-//! Pure functions on simulation results: gradings, sample and particle stresses.
+//! Pure functions on simulation results: gradings, breakage indices, compression curves,
+//! sample and particle stresses.
 
+pub mod breakage;
+pub mod compression;
 pub mod grading;
 pub mod packing;
 pub mod statistics;

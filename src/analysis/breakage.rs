@@ -367,3 +367,203 @@ pub fn breakage_indices(
         fractal_fit_high_m: fit.map(|f| f.fit_high_m),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LOG2: f64 = std::f64::consts::LOG10_2;
+
+    fn rel(a: f64, b: f64) -> f64 {
+        (a - b).abs() / b.abs()
+    }
+
+    #[test]
+    fn sieve_series_brackets_the_grains_and_holds_the_standard_sizes() {
+        let (lo, hi) = (0.05e-3, 2.0e-3);
+        let s = sieve_series(lo, hi);
+        assert!(s[0] < lo && *s.last().unwrap() > hi, "{s:?}");
+        for w in s.windows(2) {
+            // Merged (≥ 0.5 % apart) and never coarser than the fine series.
+            assert!(w[1] >= w[0] * MERGE_RATIO, "{w:?}");
+            assert!(w[1] <= w[0] * 10f64.powf(1.0 / 20.0) * MERGE_RATIO, "{w:?}");
+        }
+        for std in STANDARD_SIEVES_M.iter().filter(|&&d| d >= lo && d <= hi) {
+            assert!(s.contains(std), "{std} missing");
+        }
+        assert!(s.contains(&75e-6) && s.contains(&2.00e-3));
+        // A sample spanning the range, its extremes included, goes from 0 % to 100 %.
+        let p = percent_passing(&[lo, 1e-3, hi], 0.0, &s);
+        assert_eq!((p[0], *p.last().unwrap()), (0.0, 100.0));
+        // Ends that fall on a fine sieve or a standard one are still strictly inside.
+        for (a, b) in [(1e-3, 1e-3), (2.0e-3, 2.0e-3), (0.9952e-3, 1.9960e-3)] {
+            let s = sieve_series(a, b);
+            assert!(s[0] < a && *s.last().unwrap() > b, "{a} {b} {s:?}");
+        }
+        assert!(sieve_series(0.0, 1e-3).is_empty() && sieve_series(2e-3, 1e-3).is_empty());
+    }
+
+    #[test]
+    fn lost_fines_pass_every_sieve() {
+        // Grains of 1 and 2 mm hold volumes ∝ 1 and 8; the lost fines as much as the small
+        // grain: 1 of 10 parts passes 0.5 mm, 2 of 10 pass 1.5 mm, all pass 3 mm.
+        let lost = std::f64::consts::PI / 6.0 * 1e-9;
+        let p = percent_passing(&[1e-3, 2e-3], lost, &[0.5e-3, 1.5e-3, 3e-3]);
+        for (a, b) in p.iter().zip([10.0, 20.0, 100.0]) {
+            assert!((a - b).abs() < 1e-12, "{p:?}");
+        }
+        // Only lost fines left: everything passes.
+        assert_eq!(percent_passing(&[], 1e-9, &[1e-3]), vec![100.0]);
+    }
+
+    #[test]
+    fn characteristic_sizes_of_a_curve_linear_in_log_size() {
+        // F = 100 (log₁₀ d + 4) between 0.1 and 1 mm, on the sieve series: d_p = 10^(p/100 − 4),
+        // so d₁₀ = 10^−3.9, d₆₀ = 10^−3.4, C_u = 10^0.5, C_z = 10^(−7.4 + 7.3) = 10^−0.1.
+        let s = sieve_series(1e-4, 1e-3);
+        let p: Vec<f64> = s
+            .iter()
+            .map(|d| (100.0 * (d.log10() + 4.0)).clamp(0.0, 100.0))
+            .collect();
+        let c = characteristic_sizes(PassingCurve::new(&s, &p));
+        assert!(rel(c.d10_m.unwrap(), 10f64.powf(-3.9)) < 1e-12);
+        assert!(rel(c.d30_m.unwrap(), 10f64.powf(-3.7)) < 1e-12);
+        assert!(rel(c.d50_m.unwrap(), 10f64.powf(-3.5)) < 1e-12);
+        assert!(rel(c.d60_m.unwrap(), 10f64.powf(-3.4)) < 1e-12);
+        assert!(rel(c.cu.unwrap(), 10f64.powf(0.5)) < 1e-12);
+        assert!(rel(c.cz.unwrap(), 10f64.powf(-0.1)) < 1e-12);
+    }
+
+    #[test]
+    fn percentiles_finer_than_the_finest_sieve_are_none() {
+        // 15 % fines at the finest sieve: d₁₀ is not measured, so neither C_u nor C_z.
+        let c = characteristic_sizes(PassingCurve::new(&[1e-4, 1e-3], &[15.0, 100.0]));
+        assert_eq!((c.d10_m, c.cu, c.cz), (None, None, None));
+        // 30 % lies 15/85 of the way from 0.1 to 1 mm in log d.
+        assert!(rel(c.d30_m.unwrap(), 10f64.powf(-4.0 + 15.0 / 85.0)) < 1e-12);
+        // The same with lost fines from a sample: 1 part lost, 8 parts in a 2 mm grain, so
+        // 100/9 % passes the finest sieve: no d₁₀, but d₃₀ lies within the sieves.
+        let lost = std::f64::consts::PI / 6.0 * 1e-9;
+        let s = sieve_series(2e-3, 2e-3);
+        let p = percent_passing(&[2e-3], lost, &s);
+        assert!((p[0] - 100.0 / 9.0).abs() < 1e-12);
+        let c = characteristic_sizes(PassingCurve::new(&s, &p));
+        assert_eq!(c.d10_m, None);
+        assert!(c.d30_m.unwrap() > s[0]);
+        // A curve that never reaches 60 % has no d₆₀.
+        let c = characteristic_sizes(PassingCurve::new(&[1e-4, 1e-3], &[0.0, 55.0]));
+        assert_eq!((c.d60_m, c.cu), (None, None));
+    }
+
+    /// Uniform 1–2 mm, linear in log d; crushed: 0 % at 0.5 mm, 50 % at 1 mm, 100 % at 2 mm.
+    fn initial_and_crushed() -> ([f64; 2], [f64; 2], [f64; 3], [f64; 3]) {
+        ([1e-3, 2e-3], [0.0, 100.0], [0.5e-3, 1e-3, 2e-3], [0.0, 50.0, 100.0])
+    }
+
+    #[test]
+    fn hardin_on_areas_known_by_hand() {
+        let (s0, p0, s1, p1) = initial_and_crushed();
+        let (a, b) = (PassingCurve::new(&s0, &p0), PassingCurve::new(&s1, &p1));
+        // B_p: the area above the initial curve from 0.074 mm: all of it up to 1 mm,
+        // log₁₀(1/0.074), and half of the 1–2 mm decade fraction, ½ log₁₀ 2.
+        let b_p = (1.0 / 0.074f64).log10() + 0.5 * LOG2;
+        assert!(rel(breakage_potential(a, HARDIN_CUTOFF_M), b_p) < 1e-13);
+        // Between the curves: 0.5–1 mm the crushed curve averages 25 % over 0 %, 1–2 mm 75 %
+        // over 50 %: B_t = (0.25 + 0.25) log₁₀ 2.
+        let br = hardin_relative_breakage(a, b, HARDIN_CUTOFF_M).unwrap();
+        assert!(rel(br, 0.5 * LOG2 / b_p) < 1e-13, "{br}");
+        // Everything ground finer than the cut-off: no potential left, B_r = 1.
+        let fine = PassingCurve::new(&[1e-5, 5e-5], &[0.0, 100.0]);
+        assert!((hardin_relative_breakage(a, fine, HARDIN_CUTOFF_M).unwrap() - 1.0).abs() < 1e-14);
+        // An initial grading all finer than the cut-off has no potential.
+        assert_eq!(hardin_relative_breakage(fine, fine, HARDIN_CUTOFF_M), None);
+    }
+
+    #[test]
+    fn einav_on_areas_known_by_hand() {
+        let (s0, p0, s1, p1) = initial_and_crushed();
+        let (a, b) = (PassingCurve::new(&s0, &p0), PassingCurve::new(&s1, &p1));
+        // Over 0.02–2 mm (two decades), F_u = 100 (d/2 mm)^0.5 has the area
+        // 100 (1 − 10^−1)/(0.5 ln 10); the initial curve 50 log₁₀ 2, the crushed one
+        // 25 log₁₀ 2 + 75 log₁₀ 2 = 100 log₁₀ 2.
+        let ultimate = 100.0 * 0.9 / (0.5 * std::f64::consts::LN_10);
+        let expected = (100.0 * LOG2 - 50.0 * LOG2) / (ultimate - 50.0 * LOG2);
+        let br = einav_relative_breakage(a, b, 0.02e-3, 2e-3, 2.5).unwrap();
+        assert!(rel(br, expected) < 1e-13, "{br} {expected}");
+        assert!((br - 0.238_45).abs() < 1e-5);
+        assert_eq!(einav_relative_breakage(a, b, 0.02e-3, 2e-3, 3.0), None);
+    }
+
+    #[test]
+    fn unchanged_grading_has_no_breakage() {
+        let (s0, p0, _, _) = initial_and_crushed();
+        let a = PassingCurve::new(&s0, &p0);
+        assert_eq!(hardin_relative_breakage(a, a, HARDIN_CUTOFF_M), Some(0.0));
+        assert_eq!(einav_relative_breakage(a, a, HARDIN_CUTOFF_M, 2e-3, 2.5), Some(0.0));
+        // The same curve read at more sieves (one at its log-midpoint) and a wider span.
+        let s = [0.5e-3, 1e-3, 2f64.sqrt() * 1e-3, 2e-3, 4e-3];
+        let p = [0.0, 0.0, 50.0, 100.0, 100.0];
+        let b = PassingCurve::new(&s, &p);
+        assert!(hardin_relative_breakage(a, b, HARDIN_CUTOFF_M).unwrap().abs() < 1e-14);
+        assert!(einav_relative_breakage(a, b, HARDIN_CUTOFF_M, 2e-3, 2.5).unwrap().abs() < 1e-14);
+    }
+
+    #[test]
+    fn fractal_curve_gives_its_dimension() {
+        // F = 100 (d/2 mm)^{3−2.5} exactly at the sieves: a straight line in log–log.
+        let s = sieve_series(0.01e-3, 2e-3);
+        let p: Vec<f64> = s.iter().map(|d| (100.0 * (d / 2e-3).sqrt()).min(100.0)).collect();
+        let fit = fractal_dimension(PassingCurve::new(&s, &p), 0.02e-3, 1e-3).unwrap();
+        assert!((fit.dimension - 2.5).abs() < 1e-12 && (fit.r_squared - 1.0).abs() < 1e-12);
+        assert!(fit.fit_low_m >= 0.02e-3 && fit.fit_high_m <= 1e-3 && fit.points > 20);
+        assert_eq!(fractal_dimension(PassingCurve::new(&s, &p), 0.1e-3, 0.11e-3), None);
+    }
+
+    #[test]
+    fn fractal_sample_of_spheres_gives_its_dimension_within_two_percent() {
+        // A sample like a crushed one: size classes d_i = d_max r^{−i}, r = 2^{1/3} (the
+        // two-spheres fragments), i = 0..15, holding round(10 r^{iD}) spheres, so each class
+        // has q = r^{−(3−D)} times the mass of the one above. The power law's mass below the
+        // smallest class, V_15 q/(1 − q), is added as lost fines. Then at a sieve s the
+        // percent passing is ∝ d_j^{3−D}, d_j the largest class below s: a staircase of step r
+        // about the line. Its least-squares slope over 1.2–20 d_15 at these sieves is within
+        // 0.1 % of 3 − D (worked separately); rounding the counts, ≥ 10, and ≥ 10⁴ in the
+        // fit range, moves it by less. Asserted within the 2 %.
+        let (dim, d_max) = (2.5f64, 2e-3);
+        let r = 2f64.powf(1.0 / 3.0);
+        let q = r.powf(dim - 3.0);
+        let mut d = Vec::new();
+        for i in 0..=15 {
+            let count = (10.0 * r.powf(i as f64 * dim)).round() as usize;
+            d.extend(std::iter::repeat_n(d_max * r.powi(-i), count));
+        }
+        let d_min = d_max * r.powi(-15);
+        let smallest_class = d.iter().filter(|&&x| x == d_min).count() as f64
+            * std::f64::consts::PI
+            / 6.0
+            * d_min.powi(3);
+        let s = sieve_series(d_min, d_max);
+        let p = percent_passing(&d, smallest_class * q / (1.0 - q), &s);
+        let fit = fractal_dimension(PassingCurve::new(&s, &p), 1.2 * d_min, 20.0 * d_min).unwrap();
+        assert!(rel(fit.dimension, dim) < 0.02, "{fit:?}");
+        assert!(fit.points >= 20, "{fit:?}");
+    }
+
+    #[test]
+    fn default_fractal_range_runs_from_the_lower_size_to_the_initial_one_percent() {
+        let (s0, p0, _, _) = initial_and_crushed();
+        let a = PassingCurve::new(&s0, &p0);
+        let (lo, hi) = default_fractal_range(a, HARDIN_CUTOFF_M).unwrap();
+        // 1 % of the 1–2 mm decade fraction above 1 mm.
+        assert_eq!(lo, HARDIN_CUTOFF_M);
+        assert!(rel(hi, 1e-3 * 2f64.powf(0.01)) < 1e-13);
+        assert_eq!(default_fractal_range(a, 1.5e-3), None);
+    }
+
+    #[test]
+    fn crushed_fraction_counts_fragments_and_lost_fines() {
+        let f = crushed_fraction(&[1.0, 2.0, 3.0], &[0, 1, 2], 4.0);
+        assert!((f - 0.9).abs() < 1e-15);
+        assert_eq!(crushed_fraction(&[], &[], 0.0), 0.0);
+    }
+}

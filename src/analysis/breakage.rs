@@ -457,7 +457,12 @@ mod tests {
 
     /// Uniform 1–2 mm, linear in log d; crushed: 0 % at 0.5 mm, 50 % at 1 mm, 100 % at 2 mm.
     fn initial_and_crushed() -> ([f64; 2], [f64; 2], [f64; 3], [f64; 3]) {
-        ([1e-3, 2e-3], [0.0, 100.0], [0.5e-3, 1e-3, 2e-3], [0.0, 50.0, 100.0])
+        (
+            [1e-3, 2e-3],
+            [0.0, 100.0],
+            [0.5e-3, 1e-3, 2e-3],
+            [0.0, 50.0, 100.0],
+        )
     }
 
     #[test]
@@ -499,24 +504,43 @@ mod tests {
         let (s0, p0, _, _) = initial_and_crushed();
         let a = PassingCurve::new(&s0, &p0);
         assert_eq!(hardin_relative_breakage(a, a, HARDIN_CUTOFF_M), Some(0.0));
-        assert_eq!(einav_relative_breakage(a, a, HARDIN_CUTOFF_M, 2e-3, 2.5), Some(0.0));
+        assert_eq!(
+            einav_relative_breakage(a, a, HARDIN_CUTOFF_M, 2e-3, 2.5),
+            Some(0.0)
+        );
         // The same curve read at more sieves (one at its log-midpoint) and a wider span.
         let s = [0.5e-3, 1e-3, 2f64.sqrt() * 1e-3, 2e-3, 4e-3];
         let p = [0.0, 0.0, 50.0, 100.0, 100.0];
         let b = PassingCurve::new(&s, &p);
-        assert!(hardin_relative_breakage(a, b, HARDIN_CUTOFF_M).unwrap().abs() < 1e-14);
-        assert!(einav_relative_breakage(a, b, HARDIN_CUTOFF_M, 2e-3, 2.5).unwrap().abs() < 1e-14);
+        assert!(
+            hardin_relative_breakage(a, b, HARDIN_CUTOFF_M)
+                .unwrap()
+                .abs()
+                < 1e-14
+        );
+        assert!(
+            einav_relative_breakage(a, b, HARDIN_CUTOFF_M, 2e-3, 2.5)
+                .unwrap()
+                .abs()
+                < 1e-14
+        );
     }
 
     #[test]
     fn fractal_curve_gives_its_dimension() {
         // F = 100 (d/2 mm)^{3−2.5} exactly at the sieves: a straight line in log–log.
         let s = sieve_series(0.01e-3, 2e-3);
-        let p: Vec<f64> = s.iter().map(|d| (100.0 * (d / 2e-3).sqrt()).min(100.0)).collect();
+        let p: Vec<f64> = s
+            .iter()
+            .map(|d| (100.0 * (d / 2e-3).sqrt()).min(100.0))
+            .collect();
         let fit = fractal_dimension(PassingCurve::new(&s, &p), 0.02e-3, 1e-3).unwrap();
         assert!((fit.dimension - 2.5).abs() < 1e-12 && (fit.r_squared - 1.0).abs() < 1e-12);
         assert!(fit.fit_low_m >= 0.02e-3 && fit.fit_high_m <= 1e-3 && fit.points > 20);
-        assert_eq!(fractal_dimension(PassingCurve::new(&s, &p), 0.1e-3, 0.11e-3), None);
+        assert_eq!(
+            fractal_dimension(PassingCurve::new(&s, &p), 0.1e-3, 0.11e-3),
+            None
+        );
     }
 
     #[test]
@@ -526,8 +550,8 @@ mod tests {
         // has q = r^{−(3−D)} times the mass of the one above. The power law's mass below the
         // smallest class, V_15 q/(1 − q), is added as lost fines. Then at a sieve s the
         // percent passing is ∝ d_j^{3−D}, d_j the largest class below s: a staircase of step r
-        // about the line. Its least-squares slope over 1.2–20 d_15 at these sieves is within
-        // 0.1 % of 3 − D (worked separately); rounding the counts, ≥ 10, and ≥ 10⁴ in the
+        // about the line. Its least-squares slope over 1.2–20 d_15 at these sieves gives D within
+        // 0.3 % (0.04 % on a pure 20-per-decade series); rounding the counts, ≥ 10, and ≥ 10⁴ in the
         // fit range, moves it by less. Asserted within the 2 %.
         let (dim, d_max) = (2.5f64, 2e-3);
         let r = 2f64.powf(1.0 / 3.0);
@@ -538,10 +562,9 @@ mod tests {
             d.extend(std::iter::repeat_n(d_max * r.powi(-i), count));
         }
         let d_min = d_max * r.powi(-15);
-        let smallest_class = d.iter().filter(|&&x| x == d_min).count() as f64
-            * std::f64::consts::PI
-            / 6.0
-            * d_min.powi(3);
+        let smallest_class =
+            d.iter().filter(|&&x| x == d_min).count() as f64 * std::f64::consts::PI / 6.0
+                * d_min.powi(3);
         let s = sieve_series(d_min, d_max);
         let p = percent_passing(&d, smallest_class * q / (1.0 - q), &s);
         let fit = fractal_dimension(PassingCurve::new(&s, &p), 1.2 * d_min, 20.0 * d_min).unwrap();

@@ -307,7 +307,9 @@ pub fn fractal_dimension(curve: PassingCurve, low_m: f64, high_m: f64) -> Option
         .sieve_m
         .iter()
         .zip(curve.percent_passing)
-        .filter(|&(&s, &p)| s >= low_m && s <= high_m && p >= FRACTAL_MIN_PERCENT && p < 100.0)
+        .filter(|&(&s, &p)| {
+            (low_m..=high_m).contains(&s) && (FRACTAL_MIN_PERCENT..100.0).contains(&p)
+        })
         .map(|(&s, &p)| (s.log10(), p.log10()))
         .unzip();
     if x.len() < 3 {

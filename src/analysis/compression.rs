@@ -121,7 +121,7 @@ impl SmoothedCurve {
     /// Builds the curve through points (`log₁₀ σ_v`, `e`) with strictly increasing abscissae,
     /// smoothed over `h` decades; `None` with fewer than 3 points (no curvature) or `h ≤ 0`.
     pub fn new(x: &[f64], e: &[f64], h: f64) -> Option<Self> {
-        if x.len() < 3 || x.len() != e.len() || !(h > 0.0) {
+        if x.len() < 3 || x.len() != e.len() || h.is_nan() || h <= 0.0 {
             return None;
         }
         let slopes: Vec<f64> = (1..x.len())

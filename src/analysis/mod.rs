@@ -2,6 +2,7 @@
 
 pub mod grading;
 pub mod packing;
+pub mod prediction;
 pub mod statistics;
 pub mod stress;
 pub mod weibull;

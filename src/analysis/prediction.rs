@@ -422,34 +422,40 @@ impl Nodes {
     }
 }
 
-/// Histogram nodes: a closed bin is uniform over its width (3-point Gauss–Legendre), a
-/// zero-width bin is a point, the open last bin `[f_low, ∞)` a point at `f_low`.
+/// Histogram nodes: a closed bin is uniform over its width (5-point Gauss–Legendre: at the
+/// DEM's 0.1-wide bins its error is at round-off), a zero-width bin is a point, the open last
+/// bin `[f_low, ∞)` a point at `f_low`.
 fn histogram_nodes(h: &[HistogramBin], m: f64) -> Result<Option<Nodes>, String> {
-    let g = (0.6f64).sqrt();
-    let mut pts = Vec::with_capacity(3 * h.len());
-    for b in h {
-        if !(b.f_low >= 0.0 && b.f_low.is_finite() && b.f_high >= b.f_low) {
+    let (a, b) = (2.0 * (10.0f64 / 7.0).sqrt(), 13.0 * 70f64.sqrt());
+    let (x1, x2) = ((5.0 - a).sqrt() / 3.0, (5.0 + a).sqrt() / 3.0);
+    let (w0, w1, w2) = (64.0 / 225.0, (322.0 + b) / 1800.0, (322.0 - b) / 1800.0);
+    let mut pts = Vec::with_capacity(5 * h.len());
+    for bin in h {
+        if !(bin.f_low >= 0.0 && bin.f_low.is_finite() && bin.f_high >= bin.f_low) {
             return Err(format!(
                 "f bin [{}, {}) is not ordered and ≥ 0",
-                b.f_low, b.f_high
+                bin.f_low, bin.f_high
             ));
         }
-        if !(b.count >= 0.0 && b.count.is_finite()) {
+        if !(bin.count >= 0.0 && bin.count.is_finite()) {
             return Err(format!(
                 "f bin [{}, {}) has count {}",
-                b.f_low, b.f_high, b.count
+                bin.f_low, bin.f_high, bin.count
             ));
         }
-        if b.count == 0.0 {
+        if bin.count == 0.0 {
             continue;
         }
-        if b.f_high.is_infinite() || b.f_high == b.f_low {
-            pts.push((b.f_low, b.count));
+        if bin.f_high.is_infinite() || bin.f_high == bin.f_low {
+            pts.push((bin.f_low, bin.count));
         } else {
-            let (mid, half) = (0.5 * (b.f_low + b.f_high), 0.5 * (b.f_high - b.f_low));
-            pts.push((mid - g * half, b.count * 5.0 / 18.0));
-            pts.push((mid, b.count * 8.0 / 18.0));
-            pts.push((mid + g * half, b.count * 5.0 / 18.0));
+            let (mid, half) = (
+                0.5 * (bin.f_low + bin.f_high),
+                0.5 * (bin.f_high - bin.f_low),
+            );
+            for (x, w) in [(-x2, w2), (-x1, w1), (0.0, w0), (x1, w1), (x2, w2)] {
+                pts.push((mid + x * half, bin.count * w));
+            }
         }
     }
     Ok(Nodes::new(pts, m))
@@ -468,9 +474,12 @@ fn fit_nodes(fit: &Fit, m: f64) -> Option<Nodes> {
             if sigma == 0.0 {
                 return Nodes::new(vec![(mu.exp(), 1.0)], m);
             }
-            let n = (20.0 * sigma / (sigma / 8.0).min(FIT_LOG_STEP)).ceil() as usize;
+            // Ten deviations each side, and m σ more above, where f^m p(f) (the hazard at
+            // small x) peaks.
+            let z_hi = 10.0 + m * sigma;
+            let n = ((10.0 + z_hi) * sigma / (sigma / 8.0).min(FIT_LOG_STEP)).ceil() as usize;
             for i in 0..=n {
-                let z = -10.0 + 20.0 * i as f64 / n as f64;
+                let z = -10.0 + (10.0 + z_hi) * i as f64 / n as f64;
                 pts.push(((mu + sigma * z).exp(), (-0.5 * z * z).exp()));
             }
         }
@@ -479,7 +488,8 @@ fn fit_nodes(fit: &Fit, m: f64) -> Option<Nodes> {
                 return None;
             }
             let t_lo = (k * scale).ln() - (10.0 / k.sqrt() + 40.0 / k).min(25.0);
-            let t_hi = (scale * (k + 10.0 * k.sqrt() + 40.0)).ln();
+            // Far enough above for f^m p(f), a gamma of shape k + m (the hazard at small x).
+            let t_hi = (scale * (k + m + 10.0 * (k + m).sqrt() + 40.0)).ln();
             let n = ((t_hi - t_lo) / (1.0 / (8.0 * k.sqrt())).min(FIT_LOG_STEP)).ceil() as usize;
             let h = (t_hi - t_lo) / n as f64;
             let norm = k * scale.ln() + libm::lgamma(k);
@@ -775,7 +785,7 @@ pub fn predict(
             strength.sigma_ref_pa, strength.d_ref_m
         )));
     }
-    if !(strength.d_min_m > 0.0) {
+    if strength.d_min_m.is_nan() || strength.d_min_m <= 0.0 {
         return Err(PredictionError::NoComminutionLimit(strength.d_min_m));
     }
     if !(options.steps_per_decade > 0.0 && options.steps_per_decade.is_finite()) {
@@ -803,7 +813,10 @@ pub fn predict(
             }
             d.iter().copied().fold(0.0, f64::max)
         }
-        InitialGrading::Curve(c) => c.sieve_m[c.percent_passing.partition_point(|&p| p < 100.0)],
+        InitialGrading::Curve(c) => {
+            let top = c.percent_passing.partition_point(|&p| p < 100.0);
+            c.sieve_m[top.min(c.sieve_m.len() - 1)]
+        }
     };
     let ratio = grid_ratio(pattern);
     let mut n_break = 0;
@@ -950,4 +963,673 @@ pub fn predict(
         steps,
         diagnostics: diag,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn weibull(m: f64, sigma_ref_pa: f64, d_ref_m: f64, b: f64, d_min_m: f64) -> WeibullStrength {
+        WeibullStrength {
+            modulus: m,
+            sigma_ref_pa,
+            d_ref_m,
+            size_exponent: b,
+            d_min_m,
+        }
+    }
+
+    /// A state whose bins hold point masses of `f` (zero-width histogram bins); `None`: empty.
+    fn point_state(sigma_v_pa: f64, bins: &[(f64, f64, Option<f64>)]) -> RecordedState {
+        RecordedState {
+            sigma_v_pa,
+            bins: bins
+                .iter()
+                .map(|&(lo, hi, f)| RecordedBin {
+                    i_d_low: lo,
+                    i_d_high: hi,
+                    histogram: f
+                        .map(|f| {
+                            vec![HistogramBin {
+                                f_low: f,
+                                f_high: f,
+                                count: 1.0,
+                            }]
+                        })
+                        .unwrap_or_default(),
+                    fit: None,
+                })
+                .collect(),
+        }
+    }
+
+    fn options(lo: f64, hi: f64, per_decade: f64) -> PredictionOptions {
+        PredictionOptions {
+            steps_per_decade: per_decade,
+            sigma_range_pa: Some([lo, hi]),
+            ..PredictionOptions::default()
+        }
+    }
+
+    /// A recorded run: `n_states` states from 1e5 to 1e8 Pa, 12 I_d bins (3 per octave from
+    /// 0.125), 100-bin histograms of f (0.1 wide, then [10, ∞)) shaped like a gamma whose mean
+    /// falls with I_d and rises with σ_v; every fifth bin empty.
+    fn recorded_run(n_states: usize) -> Vec<RecordedState> {
+        (0..n_states)
+            .map(|s| {
+                let sigma = 1e5 * 1000f64.powf(s as f64 / (n_states - 1) as f64);
+                let bins = (0..12)
+                    .map(|b| {
+                        let lo = 0.125 * 2f64.powf(b as f64 / 3.0);
+                        let mean = 1.6 - 0.08 * b as f64 + 0.05 * s as f64;
+                        let histogram = if b % 5 == 4 {
+                            Vec::new()
+                        } else {
+                            (0..100)
+                                .map(|k| {
+                                    let f = 0.1 * k as f64;
+                                    let high = if k == 99 { f64::INFINITY } else { f + 0.1 };
+                                    let x = (f + 0.05) / (mean / 3.0);
+                                    HistogramBin {
+                                        f_low: f,
+                                        f_high: high,
+                                        count: (1000.0 * x * x * (-x).exp()).round(),
+                                    }
+                                })
+                                .collect()
+                        };
+                        RecordedBin {
+                            i_d_low: lo,
+                            i_d_high: lo * 2f64.cbrt(),
+                            histogram,
+                            fit: Some(Fit::Gamma {
+                                shape: 3.0,
+                                scale: mean / 3.0,
+                            }),
+                        }
+                    })
+                    .collect();
+                RecordedState {
+                    sigma_v_pa: sigma,
+                    bins,
+                }
+            })
+            .collect()
+    }
+
+    fn silica(d_min_m: f64) -> WeibullStrength {
+        weibull(3.3, 37.5e6, 2e-3, 3.0 / 3.3, d_min_m)
+    }
+
+    /// With `p(f | I_d)` a single value `f₀` (a point, or a histogram bin 2e-12 wide around
+    /// it), the never-crushed mass of a single-size sample after each step is
+    /// `Π (1 − h_k) = Π S(f₀σ_k)/S(f₀σ_{k−1}) = S(f₀σ_k)`: the crushed fraction is the Weibull
+    /// CDF `1 − S(f₀ σ_v; d)` at every step, for every pattern (fragments are not original).
+    #[test]
+    fn a_single_f_gives_the_weibull_cdf() {
+        let w = silica(1e-4);
+        let (d0, f0) = (1.2e-3, 2.0);
+        let narrow = RecordedState {
+            sigma_v_pa: 1e5,
+            bins: vec![RecordedBin {
+                i_d_low: 0.25,
+                i_d_high: 4.0,
+                histogram: vec![HistogramBin {
+                    f_low: f0 - 1e-12,
+                    f_high: f0 + 1e-12,
+                    count: 7.0,
+                }],
+                fit: None,
+            }],
+        };
+        let point = point_state(5e7, &[(0.25, 4.0, Some(f0))]);
+        for pattern in [
+            FragmentPattern::TwoSpheres,
+            FragmentPattern::FourSpheres,
+            FragmentPattern::Apollonian,
+        ] {
+            for states in [vec![narrow.clone()], vec![point.clone()]] {
+                let p = predict(
+                    &states,
+                    &w,
+                    pattern,
+                    &InitialGrading::Diameters(vec![d0; 10]),
+                    &options(1e5, 5e7, 50.0),
+                )
+                .unwrap();
+                assert_eq!(p.steps.len(), 136);
+                for s in &p.steps {
+                    let cdf = 1.0 - w.survival(f0 * s.sigma_v_pa, d0);
+                    assert!(
+                        (s.crushed_fraction - cdf).abs() < 1e-13,
+                        "{pattern:?} at {} Pa: {} vs {cdf}",
+                        s.sigma_v_pa,
+                        s.crushed_fraction
+                    );
+                }
+                assert!(p.steps.last().unwrap().crushed_fraction > 0.99);
+            }
+        }
+    }
+
+    /// Two breakable classes by hand: m = 3, σ_ref = 10 MPa at d_ref = d₀ = 1 mm, b = 1, so
+    /// σ₀(d_j)³ = 2^j σ_ref³ on the two-spheres grid d_j = d₀ 2^{−j/3}; d_min = 0.7 mm leaves
+    /// d₀, d₁ breakable and d₂ not. Initial mass 0.6 in d₀, 0.4 in d₁ (3 grains of d₀, 4 of
+    /// d₁). Point distributions: f³ = 4 for I_d ∈ [0.7, 0.9), f = 2 in [0.9, 1.1), f = 1 in
+    /// [1.1, 1.5). Steps σ = 5 then 10 MPa (σ³/σ_ref³ = 1/8, then 1).
+    ///
+    /// Step 1 (σ_prev = 0, d₅₀ = d₀): class 0 (I_d = 1, f³ = 8): x = 8 · 1/8 = 1, h = 1 − e^{−1};
+    /// class 1 (I_d = 2^{−1/3} ≈ 0.79, f³ = 4): x = 4 · (1/8)/2 = 1/4. Generation 0 leaves
+    /// 0.6e^{−1} in class 0, 0.4e^{−1/4} in class 1 and sends 0.6(1 − e^{−1}) to class 1 as
+    /// newborns; those are checked again at 5 MPa (generation 1, hazard 1 − e^{−1/4}):
+    /// m₀ = 0.6e^{−1} = 0.2207, m₁ = (1 − 0.6e^{−1}) e^{−1/4} = 0.6069, m₂ = 1 − m₀ − m₁ = 0.1724.
+    /// Crushed: 1 − 0.6e^{−1} − 0.4e^{−1/4}. d₅₀: m₂ < ½ ≤ m₂ + m₁, so d₅₀ = d₁.
+    ///
+    /// Step 2 (σ_prev = 5 MPa, d₅₀ = d₁): class 0 now has I_d = 2^{1/3} ≈ 1.26, f = 1:
+    /// x = 1 · (1 − 1/8) = 7/8; class 1 has I_d = 1, f³ = 8: survivors x = 8 · (7/8)/2 = 7/2,
+    /// newborns x = 8 · 1/2 = 4. M₀ = m₀e^{−7/8}, M₁ = m₁e^{−7/2} + m₀(1 − e^{−7/8}) e^{−4}
+    /// = 0.0207, M₂ = 0.8873, so d₅₀ = d₂. Crushed: 1 − 0.6e^{−15/8} − 0.4e^{−15/4}.
+    #[test]
+    fn two_classes_by_hand() {
+        let w = weibull(3.0, 10e6, 1e-3, 1.0, 0.7e-3);
+        let d0 = 1e-3;
+        let d1 = d0 * 0.5f64.cbrt();
+        let mut diameters = vec![d0; 3];
+        diameters.extend([d1; 4]);
+        let state = point_state(
+            1e6,
+            &[
+                (0.7, 0.9, Some(4f64.cbrt())),
+                (0.9, 1.1, Some(2.0)),
+                (1.1, 1.5, Some(1.0)),
+            ],
+        );
+        let e = f64::exp;
+        let (m0, m1) = (0.6 * e(-1.0), (1.0 - 0.6 * e(-1.0)) * e(-0.25));
+        let big_m0 = m0 * e(-7.0 / 8.0);
+        let big_m1 = m1 * e(-3.5) + m0 * (1.0 - e(-7.0 / 8.0)) * e(-4.0);
+        let expected = [
+            (
+                [m0, m1, 1.0 - m0 - m1],
+                1.0 - 0.6 * e(-1.0) - 0.4 * e(-0.25),
+                1,
+            ),
+            (
+                [big_m0, big_m1, 1.0 - big_m0 - big_m1],
+                1.0 - 0.6 * e(-15.0 / 8.0) - 0.4 * e(-15.0 / 4.0),
+                2,
+            ),
+        ];
+        let p = predict(
+            std::slice::from_ref(&state),
+            &w,
+            FragmentPattern::TwoSpheres,
+            &InitialGrading::Diameters(diameters.clone()),
+            &options(5e6, 10e6, 1.0),
+        )
+        .unwrap();
+        assert_eq!(p.options.sigma_v_pa, vec![5e6, 10e6]);
+        assert_eq!(p.options.breakable_classes, 2);
+        assert_eq!(p.options.size_classes_m.len(), 3);
+        assert!((p.initial_class_mass[0] - 0.6).abs() < 1e-15);
+        assert_eq!(p.initial_d50_m, d0);
+        for (s, (mass, crushed, d50_class)) in p.steps.iter().zip(expected) {
+            for j in 0..3 {
+                assert!(
+                    (s.class_mass[j] - mass[j]).abs() < 1e-15,
+                    "{j}: {:?} vs {mass:?}",
+                    s.class_mass
+                );
+            }
+            assert!((s.crushed_fraction - crushed).abs() < 1e-15);
+            assert_eq!(s.d50_m, p.options.size_classes_m[d50_class]);
+            assert_eq!(s.fines, 0.0);
+            assert_eq!(s.generations, 1);
+            assert_eq!(s.uncascaded_mass, 0.0);
+        }
+        assert_eq!(p.diagnostics.out_of_range_uses, 0);
+        assert_eq!(p.diagnostics.borrowed_bin_uses, 0);
+
+        // Depth 0: newborns wait, unchecked, for the next step, where their hazard is
+        // P_c(10 MPa; d₁) = 1 − e^{−4}. Step 1 leaves 0.6(1 − e^{−1}) pending in class 1;
+        // step 2 leaves 0.6e^{−1}(1 − e^{−7/8}) pending. The crushed fraction is unchanged.
+        let p0 = predict(
+            &[state],
+            &w,
+            FragmentPattern::TwoSpheres,
+            &InitialGrading::Diameters(diameters),
+            &PredictionOptions {
+                cascade_depth: Some(0),
+                ..options(5e6, 10e6, 1.0)
+            },
+        )
+        .unwrap();
+        let pend1 = 0.6 * (1.0 - e(-1.0));
+        let pend2 = 0.6 * e(-1.0) * (1.0 - e(-7.0 / 8.0));
+        let s1 = &p0.steps[0];
+        assert!((s1.uncascaded_mass - pend1).abs() < 1e-15);
+        assert!((s1.class_mass[1] - (0.4 * e(-0.25) + pend1)).abs() < 1e-15);
+        assert!((s1.class_mass[2] - 0.4 * (1.0 - e(-0.25))).abs() < 1e-15);
+        let s2 = &p0.steps[1];
+        let c1 = 0.4 * e(-15.0 / 4.0) + pend1 * e(-4.0) + pend2;
+        assert!((s2.class_mass[1] - c1).abs() < 1e-15);
+        assert!((s2.uncascaded_mass - pend2).abs() < 1e-15);
+        assert!((s2.crushed_fraction - expected[1].1).abs() < 1e-15);
+        assert_eq!(p0.diagnostics.uncascaded_mass_final, s2.uncascaded_mass);
+        assert_eq!(p0.diagnostics.max_generations, 0);
+    }
+
+    /// Classes plus fines hold the initial mass after every step, for every pattern, in a
+    /// run with a graded sample, 8 recorded states and empty bins; the mass-conserving
+    /// patterns make no fines at all, apollonian loses 52.8 % of each crushed grain.
+    #[test]
+    fn mass_is_conserved_for_every_pattern() {
+        let states = recorded_run(8);
+        let curve = GradingCurve::new(vec![0.5e-3, 1e-3, 2e-3], vec![0.0, 40.0, 100.0]).unwrap();
+        for pattern in [
+            FragmentPattern::TwoSpheres,
+            FragmentPattern::FourSpheres,
+            FragmentPattern::Apollonian,
+        ] {
+            let p = predict(
+                &states,
+                &silica(0.1e-3),
+                pattern,
+                &InitialGrading::Curve(curve.clone()),
+                &PredictionOptions::default(),
+            )
+            .unwrap();
+            let mut previous = 0.0;
+            for s in &p.steps {
+                let total = s.fines + s.class_mass.iter().sum::<f64>();
+                assert!((total - 1.0).abs() < 1e-14, "{pattern:?}: {total}");
+                assert!(s.class_mass.iter().all(|&m| m >= 0.0));
+                assert!(s.crushed_fraction >= previous);
+                previous = s.crushed_fraction;
+            }
+            let last = p.steps.last().unwrap();
+            assert!(last.crushed_fraction > 0.3, "{pattern:?}: little crushing");
+            if pattern == FragmentPattern::Apollonian {
+                assert!(last.fines > 0.1);
+            } else {
+                assert_eq!(last.fines, 0.0);
+            }
+        }
+    }
+
+    /// Two states, f = 2 at 1 MPa and f = 1 at 4 MPa; grid 1, 2, 4, 8 MPa; one breakable
+    /// class (m = 3, σ₀ = σ_ref = 10 MPa). At 2 MPa, the geometric middle, the mixture weight
+    /// is ½ (linear in ln σ_v; linear in σ_v would give ⅓); at 1 MPa only the first state
+    /// counts, at 4 and beyond (held) only the second. Never-crushed mass: Π (1 − h_k) with
+    /// h_k the mixture of 1 − exp(−f³ (σ_k³ − σ_{k−1}³)/σ_ref³).
+    #[test]
+    fn distributions_interpolate_linearly_in_log_stress() {
+        let w = weibull(3.0, 10e6, 1e-3, 1.0, 0.9e-3);
+        let states = [
+            point_state(1e6, &[(0.25, 4.0, Some(2.0))]),
+            point_state(4e6, &[(0.25, 4.0, Some(1.0))]),
+        ];
+        let p = predict(
+            &states,
+            &w,
+            FragmentPattern::TwoSpheres,
+            &InitialGrading::Diameters(vec![1e-3]),
+            &options(1e6, 8e6, 3.0 / 8f64.log10()),
+        )
+        .unwrap();
+        let grid = [1e6, 2e6, 4e6, 8e6];
+        for (g, s) in grid.iter().zip(&p.steps) {
+            assert!((s.sigma_v_pa / g - 1.0).abs() < 1e-14);
+        }
+        let h = |f: f64, k: usize| {
+            let prev = if k == 0 { 0.0 } else { grid[k - 1] };
+            1.0 - (-(f.powi(3)) * (grid[k].powi(3) - prev.powi(3)) / 1e21).exp()
+        };
+        let weights_of_f2 = [1.0, 0.5, 0.0, 0.0];
+        let mut never = 1.0;
+        for (k, s) in p.steps.iter().enumerate() {
+            let t = weights_of_f2[k];
+            never *= 1.0 - (t * h(2.0, k) + (1.0 - t) * h(1.0, k));
+            assert!(
+                (s.crushed_fraction - (1.0 - never)).abs() < 1e-14,
+                "step {k}: {} vs {}",
+                s.crushed_fraction,
+                1.0 - never
+            );
+        }
+        assert_eq!(p.options.recorded_sigma_v_pa, vec![1e6, 4e6]);
+    }
+
+    /// The bin rules: the containing bin when it holds grains; else the non-empty bin nearest
+    /// in ln I_d (smaller I_d on a tie), flagged as borrowed; beyond the listed bins the
+    /// nearest non-empty one, flagged as out of range.
+    #[test]
+    fn bin_lookup_rules() {
+        let edges = [(0.25, 0.5), (0.5, 2.0), (2.0, 4.0)];
+        let full = [true, false, true];
+        let at = |i_d: f64| lookup(&edges, &full, (0.25, 4.0), i_d);
+        let l = |bin, out_of_range, borrowed| Lookup {
+            bin,
+            out_of_range,
+            borrowed,
+        };
+        assert_eq!(at(0.3), l(0, false, false));
+        assert_eq!(at(2.0), l(2, false, false));
+        assert_eq!(at(0.1), l(0, true, false));
+        assert_eq!(at(5.0), l(2, true, false));
+        assert_eq!(at(0.6), l(0, false, true));
+        assert_eq!(at(1.9), l(2, false, true));
+        // ln(1/0.5) = ln(2/1): a tie goes to the smaller I_d.
+        assert_eq!(at(1.0), l(0, false, true));
+        // An empty end bin passes its out-of-range classes on to the nearest non-empty one.
+        let first_empty = lookup(&edges, &[false, true, true], (0.25, 4.0), 0.1);
+        assert_eq!(first_empty, l(1, true, false));
+        // A gap between listed bins borrows like an empty bin.
+        let gap = lookup(&[(0.25, 0.5), (1.0, 2.0)], &[true, true], (0.25, 2.0), 0.6);
+        assert_eq!(gap, l(0, false, true));
+    }
+
+    /// In a prediction: a single-size sample whose own bin [0.9, 1.1) is empty borrows from
+    /// [1.1, 1.2) (ln(1.1/1) < ln(1/0.9)), f = 1, not from [0.5, 0.9), f = 3; once d₅₀ has
+    /// dropped to the fragments its I_d = 2^{1/3} ≈ 1.26 lies beyond the bins and takes the
+    /// nearest, [1.1, 1.2) again. So the crushed fraction is the Weibull CDF at f = 1 all
+    /// along, each step counts once as borrowed before the d₅₀ drop and once out of range after.
+    #[test]
+    fn nearest_bin_rules_in_a_prediction() {
+        let w = weibull(3.0, 10e6, 1e-3, 1.0, 0.9e-3);
+        let state = point_state(
+            1e6,
+            &[
+                (0.5, 0.9, Some(3.0)),
+                (0.9, 1.1, None),
+                (1.1, 1.2, Some(1.0)),
+            ],
+        );
+        let p = predict(
+            &[state],
+            &w,
+            FragmentPattern::TwoSpheres,
+            &InitialGrading::Diameters(vec![1e-3]),
+            &options(1e6, 3e7, 10.0),
+        )
+        .unwrap();
+        let mut d50_before = p.initial_d50_m;
+        let (mut borrowed, mut out) = (0, 0);
+        for s in &p.steps {
+            let cdf = 1.0 - w.survival(s.sigma_v_pa, 1e-3);
+            assert!((s.crushed_fraction - cdf).abs() < 1e-14);
+            if d50_before == 1e-3 {
+                borrowed += 1;
+            } else {
+                out += 1;
+            }
+            d50_before = s.d50_m;
+        }
+        assert!(borrowed > 0 && out > 0);
+        assert_eq!(p.diagnostics.borrowed_bin_uses, borrowed);
+        assert_eq!(p.diagnostics.out_of_range_uses, out);
+    }
+
+    /// Only the loading branch counts: a state at or below an earlier stress is skipped.
+    #[test]
+    fn unloading_states_are_skipped() {
+        let s = |sigma| point_state(sigma, &[(0.25, 4.0, Some(1.0))]);
+        let (prepared, sigmas, skipped) = prepare(
+            &[s(1e6), s(4e6), s(2e6), s(4e6), s(8e6)],
+            3.0,
+            StatisticsSource::Histogram,
+        )
+        .unwrap();
+        assert_eq!(sigmas, vec![1e6, 4e6, 8e6]);
+        assert_eq!((prepared.len(), skipped), (3, 2));
+    }
+
+    /// Fit quadrature: the moments E[f^m] of a gamma (θ^m Γ(k+m)/Γ(k)) and a log-normal
+    /// (exp(mμ + m²s²/2)), and with m = 1 the gamma hazard 1 − (1 + θx)^{−k}, also through a
+    /// whole prediction's first step (x = σ/σ₀).
+    #[test]
+    fn fits_are_integrated_accurately() {
+        let m = 3.3;
+        for (k, theta) in [(0.3, 2.0), (4.0, 0.3), (150.0, 0.01)] {
+            let n = fit_nodes(
+                &Fit::Gamma {
+                    shape: k,
+                    scale: theta,
+                },
+                m,
+            )
+            .unwrap();
+            let moment: f64 = n.f_pow_m.iter().zip(&n.weight).map(|(a, w)| a * w).sum();
+            let exact = theta.powf(m) * (libm::lgamma(k + m) - libm::lgamma(k)).exp();
+            assert!(
+                (moment / exact - 1.0).abs() < 1e-10,
+                "gamma {k}: {moment} vs {exact}"
+            );
+            let n1 = fit_nodes(
+                &Fit::Gamma {
+                    shape: k,
+                    scale: theta,
+                },
+                1.0,
+            )
+            .unwrap();
+            for x in [0.1, 1.0, 10.0] {
+                let exact = 1.0 - (1.0 + theta * x).powf(-k);
+                assert!((n1.hazard(x) - exact).abs() < 1e-12, "gamma {k}, x = {x}");
+            }
+        }
+        for (mu, s) in [(0.1, 0.4), (-0.3, 1.2)] {
+            let n = fit_nodes(&Fit::LogNormal { mu, sigma: s }, m).unwrap();
+            let moment: f64 = n.f_pow_m.iter().zip(&n.weight).map(|(a, w)| a * w).sum();
+            let exact = (m * mu + 0.5 * m * m * s * s).exp();
+            assert!(
+                (moment / exact - 1.0).abs() < 1e-10,
+                "lognormal {s}: {moment} vs {exact}"
+            );
+        }
+        let (k, theta) = (2.5, 0.4);
+        let state = RecordedState {
+            sigma_v_pa: 1e6,
+            bins: vec![RecordedBin {
+                i_d_low: 0.5,
+                i_d_high: 2.0,
+                histogram: Vec::new(),
+                fit: Some(Fit::Gamma {
+                    shape: k,
+                    scale: theta,
+                }),
+            }],
+        };
+        let w = weibull(1.0, 10e6, 1e-3, 1.0, 0.5e-3);
+        let p = predict(
+            &[state],
+            &w,
+            FragmentPattern::TwoSpheres,
+            &InitialGrading::Diameters(vec![1e-3]),
+            &PredictionOptions {
+                source: StatisticsSource::Fit,
+                ..options(3e6, 3e6, 50.0)
+            },
+        )
+        .unwrap();
+        let exact = 1.0 - (1.0 + theta * 0.3).powf(-k);
+        assert!((p.steps[0].crushed_fraction - exact).abs() < 1e-12);
+        assert_eq!(p.options.statistics_source, StatisticsSource::Fit);
+    }
+
+    /// Histogram quadrature: a 0.1-wide bin is uniform over its width (m = 1:
+    /// 1 − (e^{−f₁x} − e^{−f₂x})/((f₂ − f₁)x)), the open bin [10, ∞) is a point at 10, and
+    /// counts weight the bins.
+    #[test]
+    fn histograms_are_integrated_as_uniform_bins() {
+        let bin = |f_low, f_high, count| HistogramBin {
+            f_low,
+            f_high,
+            count,
+        };
+        let n = histogram_nodes(&[bin(1.0, 1.1, 3.0), bin(10.0, f64::INFINITY, 1.0)], 1.0)
+            .unwrap()
+            .unwrap();
+        for x in [0.3f64, 1.0, 3.0] {
+            let uniform = 1.0 - ((-x).exp() - (-1.1 * x).exp()) / (0.1 * x);
+            let exact = 0.75 * uniform + 0.25 * (1.0 - (-10.0 * x).exp());
+            assert!((n.hazard(x) - exact).abs() < 1e-13, "x = {x}");
+        }
+        assert_eq!(histogram_nodes(&[bin(1.0, 1.1, 0.0)], 1.0), Ok(None));
+        assert!(histogram_nodes(&[bin(1.0, 0.9, 1.0)], 1.0).is_err());
+    }
+
+    /// One step of a single-size sample with only d₀ breakable: the fragments land where the
+    /// pattern puts them. Apollonian: two of d/2 (¼ of the mass) exactly 3 classes down on the
+    /// 2^{−1/3} grid; six of d/3 (6/27) at q = 3 ln 3/ln 2 ≈ 4.755 classes, split 5 − q to
+    /// class 4 and q − 4 to class 5; the rest, 1 − ¼ − 6/27, to fines (it passes every sieve).
+    /// two-spheres and four-spheres move everything one class down their own grids.
+    #[test]
+    fn fragments_land_on_the_grid() {
+        let w = weibull(3.0, 10e6, 1e-3, 1.0, 0.9e-3);
+        let state = point_state(1e6, &[(0.25, 4.0, Some(1.0))]);
+        let h = 1.0 - (-(0.5f64.powi(3))).exp();
+        let run = |pattern| {
+            predict(
+                std::slice::from_ref(&state),
+                &w,
+                pattern,
+                &InitialGrading::Diameters(vec![1e-3]),
+                &options(5e6, 5e6, 50.0),
+            )
+            .unwrap()
+        };
+        let p = run(FragmentPattern::Apollonian);
+        let s = &p.steps[0];
+        let q = 3.0 * 3f64.ln() / 2f64.ln();
+        let expected = [
+            1.0 - h,
+            0.0,
+            0.0,
+            0.25 * h,
+            6.0 / 27.0 * (5.0 - q) * h,
+            6.0 / 27.0 * (q - 4.0) * h,
+        ];
+        assert_eq!(s.class_mass.len(), 6);
+        for (j, e) in expected.iter().enumerate() {
+            assert!((s.class_mass[j] - e).abs() < 1e-15, "class {j}");
+        }
+        assert!((s.fines - (1.0 - 0.25 - 6.0 / 27.0) * h).abs() < 1e-15);
+        assert!((p.percent_passing(0, &[1e-5])[0] - 100.0 * s.fines).abs() < 1e-12);
+        for (pattern, ratio) in [
+            (FragmentPattern::TwoSpheres, 0.5f64.cbrt()),
+            (FragmentPattern::FourSpheres, 0.25f64.cbrt()),
+        ] {
+            let p = run(pattern);
+            assert_eq!(p.options.size_classes_m, vec![1e-3, 1e-3 * ratio]);
+            assert!((p.steps[0].class_mass[1] - h).abs() < 1e-15);
+        }
+    }
+
+    /// The initial grading on the grid: a curve uniform in ln d over two class intervals gives
+    /// ¼, ½, ¼ (each bit of mass split between its neighbouring classes linearly in ln d);
+    /// two diameters d₀ and d₀ r^{1/4} give d₀³ to class 0 and (d₀r^{1/4})³ split ¾ : ¼.
+    /// Passing counts a class at a sieve strictly above its diameter.
+    #[test]
+    fn initial_grading_maps_by_mass() {
+        let r = 0.5f64.cbrt();
+        let d0 = 2e-3;
+        let curve = GradingCurve::new(vec![d0 * r * r, d0], vec![0.0, 100.0]).unwrap();
+        let m = initial_masses(&InitialGrading::Curve(curve.clone()), d0, r);
+        for (j, e) in [0.25, 0.5, 0.25].iter().enumerate() {
+            assert!((m[j] - e).abs() < 1e-14, "{m:?}");
+        }
+        let d = [d0, d0 * r.powf(0.25)];
+        let m = initial_masses(&InitialGrading::Diameters(d.to_vec()), d0, r);
+        let total = d0.powi(3) + d[1].powi(3);
+        assert!((m[0] - (d0.powi(3) + 0.75 * d[1].powi(3)) / total).abs() < 1e-15);
+        assert!((m[1] - 0.25 * d[1].powi(3) / total).abs() < 1e-15);
+
+        let state = point_state(1e6, &[(0.25, 4.0, Some(1.0))]);
+        let p = predict(
+            &[state],
+            &silica(1e-4),
+            FragmentPattern::TwoSpheres,
+            &InitialGrading::Curve(curve),
+            &options(1e3, 1e3, 50.0),
+        )
+        .unwrap();
+        let pass = p.initial_percent_passing(&[d0 * r * 0.99, d0 * 0.99, d0, d0 * 1.01]);
+        for (a, e) in pass.iter().zip([25.0, 75.0, 75.0, 100.0]) {
+            assert!((a - e).abs() < 1e-10, "{pass:?}");
+        }
+        assert_eq!(p.initial_d50_m, d0 * r);
+    }
+
+    /// The row structs read the tables as the run writes them (header constants of io), and
+    /// group into states by (stage, step) with bins sorted and fits parsed.
+    #[test]
+    fn states_from_the_two_tables() {
+        let hist = format!(
+            "{}\n0,100,1.0e6,1.0e0,1.26e0,0.1000,0.2000,3\n0,100,1.0e6,5.0e-1,6.3e-1,10.0000,inf,2\n\
+             1,900,2.0e6,1.0e0,1.26e0,1.0000,1.1000,5\n",
+            crate::io::output::HISTOGRAM_COLUMNS
+        );
+        let stats_row = |sigma: &str, lo: &str, hi: &str, step: u64, fit: &str| {
+            format!("0,{step},{sigma},{lo},{hi},5,0,4.0,1.0,1.0,0.5,1.0,1.5,{fit},0,0,0,0\n")
+        };
+        let stats = format!(
+            "{}\n{}{}",
+            crate::io::output::STATS_COLUMNS,
+            stats_row("1.0e6", "1.0e0", "1.26e0", 100, "gamma,3.0,0.5"),
+            stats_row("1.0e6", "2.0e0", "2.52e0", 100, ",NaN,NaN"),
+        );
+        let h: Vec<HistogramRow> = csv::Reader::from_reader(hist.as_bytes())
+            .deserialize()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        let s: Vec<StatsRow> = csv::Reader::from_reader(stats.as_bytes())
+            .deserialize()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        let states = recorded_states(&h, &s);
+        assert_eq!(states.len(), 2);
+        assert_eq!(states[0].sigma_v_pa, 1e6);
+        let lows: Vec<f64> = states[0].bins.iter().map(|b| b.i_d_low).collect();
+        assert_eq!(lows, vec![0.5, 1.0, 2.0]);
+        assert_eq!(states[0].bins[0].histogram[0].f_high, f64::INFINITY);
+        assert_eq!(
+            states[0].bins[1].fit,
+            Some(Fit::Gamma {
+                shape: 3.0,
+                scale: 0.5
+            })
+        );
+        assert_eq!(states[0].bins[2].fit, None);
+        assert!(states[0].bins[2].histogram.is_empty());
+        assert_eq!(states[1].bins[0].histogram[0].count, 5.0);
+    }
+
+    /// A typical prediction (50 steps per decade over 3 decades, 20 breakable classes, 8
+    /// states of 12 bins with 100-bin histograms) runs well under a second.
+    #[test]
+    fn a_typical_prediction_is_fast() {
+        let states = recorded_run(8);
+        let curve = GradingCurve::new(vec![0.5e-3, 1e-3, 2e-3], vec![0.0, 40.0, 100.0]).unwrap();
+        let d_min = 2e-3 * 0.5f64.cbrt().powi(20) * 1.01;
+        for source in [StatisticsSource::Histogram, StatisticsSource::Fit] {
+            let start = std::time::Instant::now();
+            let p = predict(
+                &states,
+                &silica(d_min),
+                FragmentPattern::TwoSpheres,
+                &InitialGrading::Curve(curve.clone()),
+                &PredictionOptions {
+                    source,
+                    ..PredictionOptions::default()
+                },
+            )
+            .unwrap();
+            let seconds = start.elapsed().as_secs_f64();
+            println!("{source:?}: {} steps, {} s", p.steps.len(), seconds);
+            assert_eq!(p.steps.len(), 151);
+            assert_eq!(p.options.breakable_classes, 20);
+            assert!(seconds < 0.5, "{seconds} s");
+        }
+    }
 }

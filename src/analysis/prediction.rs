@@ -514,6 +514,7 @@ struct PreparedState {
     ln_sigma: f64,
     edges: Vec<(f64, f64)>,
     nodes: Vec<Option<Nodes>>,
+    non_empty: Vec<bool>,
     range: (f64, f64),
 }
 
@@ -747,6 +748,7 @@ fn prepare(
         out.push(PreparedState {
             ln_sigma: s.sigma_v_pa.ln(),
             edges,
+            non_empty: nodes.iter().map(Option::is_some).collect(),
             nodes,
             range,
         });
@@ -755,6 +757,130 @@ fn prepare(
         return Err(PredictionError::NoStates);
     }
     Ok((out, sigmas, skipped))
+}
+
+/// Per breakable class at one step: the survivors' and a newborn's hazard, and whether its
+/// `p(f | I_d)` came from out of range or from a borrowed bin at any state used.
+struct Hazards {
+    survivor: Vec<f64>,
+    newborn: Vec<f64>,
+    out_of_range: Vec<bool>,
+    borrowed: Vec<bool>,
+}
+
+/// Stage 1 of a step: the hazards of the breakable classes `d` (m) from `σ_prev` to `σ` (Pa),
+/// `p(f | I_d)` mixed over the states in `weights`, `I_d = d/d50`.
+fn class_hazards(
+    prepared: &[PreparedState],
+    weights: &[(usize, f64)],
+    strength: &WeibullStrength,
+    d: &[f64],
+    d50: f64,
+    sigma: f64,
+    sigma_prev: f64,
+) -> Hazards {
+    let m = strength.modulus;
+    let (sm, spm) = (sigma.powf(m), sigma_prev.powf(m));
+    let mut hz = Hazards {
+        survivor: vec![0.0; d.len()],
+        newborn: vec![0.0; d.len()],
+        out_of_range: vec![false; d.len()],
+        borrowed: vec![false; d.len()],
+    };
+    for (j, &dj) in d.iter().enumerate() {
+        let s0m = strength.sigma0(dj).powf(m);
+        for &(s, w) in weights {
+            let st = &prepared[s];
+            let lk = lookup(&st.edges, &st.non_empty, st.range, dj / d50);
+            let nodes = st.nodes[lk.bin]
+                .as_ref()
+                .expect("lookup picks a non-empty bin");
+            hz.survivor[j] += w * nodes.hazard((sm - spm) / s0m);
+            hz.newborn[j] += w * nodes.hazard(sm / s0m);
+            hz.out_of_range[j] |= lk.out_of_range;
+            hz.borrowed[j] |= lk.borrowed;
+        }
+    }
+    hz
+}
+
+/// The mass in each size class (fractions of the initial total).
+struct Population {
+    /// Checked up to the previous stress.
+    survivors: Vec<f64>,
+    /// Newborns never checked (left by a depth limit).
+    pending: Vec<f64>,
+    /// Initial mass never crushed.
+    original: Vec<f64>,
+    /// Lost by the pattern.
+    fines: f64,
+    /// Fragment classes `(classes down, share of the parent's mass)`.
+    targets: Vec<(usize, f64)>,
+    /// Share of a crushed grain lost as fines.
+    lost: f64,
+    /// The first `n_break` classes can break.
+    n_break: usize,
+}
+
+impl Population {
+    /// Sends `c` crushed from class `j` to the fragment classes of `into` and to fines.
+    fn scatter(&mut self, c: f64, j: usize, into: &mut [f64]) {
+        for &(off, share) in &self.targets {
+            into[j + off] += c * share;
+        }
+        self.fines += c * self.lost;
+    }
+
+    /// Stages 2 and 3 of a step: generation 0, then the cascade of newborns to `depth`.
+    /// Returns which breakable classes held or received mass, and the generations used.
+    // The classes' masses are parallel arrays updated together: indexing reads plainest.
+    #[allow(clippy::needless_range_loop)]
+    fn crush(&mut self, hz: &Hazards, depth: Option<usize>) -> (Vec<bool>, usize) {
+        let (n, nb) = (self.survivors.len(), self.n_break);
+        let mut exposed = vec![false; nb];
+        let mut newborn = vec![0.0; n];
+        for j in 0..nb {
+            exposed[j] = self.survivors[j] > 0.0 || self.pending[j] > 0.0;
+            let from_survivors = self.survivors[j] * hz.survivor[j];
+            let from_pending = self.pending[j] * hz.newborn[j];
+            self.survivors[j] += (self.pending[j] - from_pending) - from_survivors;
+            self.pending[j] = 0.0;
+            self.original[j] -= self.original[j] * hz.survivor[j];
+            self.scatter(from_survivors + from_pending, j, &mut newborn);
+        }
+        // Newborns are checked again at σ with σ_prev = 0; each generation moves mass at
+        // least one class down, so this ends within `nb` generations.
+        let mut generations = 0;
+        loop {
+            // Classes that do not break take their newborns as they are.
+            for (s, b) in self.survivors[nb..].iter_mut().zip(&mut newborn[nb..]) {
+                *s += *b;
+                *b = 0.0;
+            }
+            if newborn[..nb].iter().all(|&x| x == 0.0) {
+                break;
+            }
+            if depth.is_some_and(|depth| generations >= depth) {
+                for (p, b) in self.pending.iter_mut().zip(&newborn[..nb]) {
+                    *p += b;
+                }
+                break;
+            }
+            generations += 1;
+            let mut next = vec![0.0; n];
+            for j in 0..nb {
+                if newborn[j] == 0.0 {
+                    continue;
+                }
+                exposed[j] = true;
+                let crushed = newborn[j] * hz.newborn[j];
+                self.survivors[j] += newborn[j] - crushed;
+                self.scatter(crushed, j, &mut next);
+            }
+            newborn = next;
+        }
+        (exposed, generations)
+    }
 }
 
 /// Predicts the grading under oedometer loading from the recorded `p(f | I_d)` (SCIENCE.md §4).
@@ -833,113 +959,55 @@ pub fn predict(
     let initial_d50 = mass_median(&d, &mass);
 
     let ln_sigma: Vec<f64> = prepared.iter().map(|s| s.ln_sigma).collect();
-    let non_empty: Vec<Vec<bool>> = prepared
-        .iter()
-        .map(|s| s.nodes.iter().map(Option::is_some).collect())
-        .collect();
-    // `survivors`: checked up to the previous stress; `pending`: newborns never checked;
-    // `original`: initial mass never crushed.
-    let mut survivors = mass;
-    let mut pending = vec![0.0; n];
-    let mut original = survivors.clone();
-    let mut fines = 0.0;
+    let mut pop = Population {
+        survivors: mass.clone(),
+        pending: vec![0.0; n],
+        original: mass,
+        fines: 0.0,
+        targets,
+        lost,
+        n_break,
+    };
     let mut d50 = initial_d50;
     let mut diag = Diagnostics {
         states_skipped: skipped,
         ..Diagnostics::default()
     };
     let mut steps = Vec::with_capacity(grid.len());
-    let (mut h_surv, mut h_new) = (vec![0.0; n_break], vec![0.0; n_break]);
-    let (mut out_of_range, mut borrowed) = (vec![false; n_break], vec![false; n_break]);
-    let scatter = |c: f64, j: usize, into: &mut [f64], fines: &mut f64| {
-        for &(off, share) in &targets {
-            into[j + off] += c * share;
-        }
-        *fines += c * lost;
-    };
     for (k, &sigma) in grid.iter().enumerate() {
         let sigma_prev = if k == 0 { 0.0 } else { grid[k - 1] };
         let weights = state_weights(&ln_sigma, sigma);
-        let (sm, spm) = (sigma.powf(m), sigma_prev.powf(m));
-        for j in 0..n_break {
-            let s0m = strength.sigma0(d[j]).powf(m);
-            let i_d = d[j] / d50;
-            (h_surv[j], h_new[j]) = (0.0, 0.0);
-            (out_of_range[j], borrowed[j]) = (false, false);
-            for &(s, w) in &weights {
-                let st = &prepared[s];
-                let lk = lookup(&st.edges, &non_empty[s], st.range, i_d);
-                let nodes = st.nodes[lk.bin]
-                    .as_ref()
-                    .expect("lookup picks a non-empty bin");
-                h_surv[j] += w * nodes.hazard((sm - spm) / s0m);
-                h_new[j] += w * nodes.hazard(sm / s0m);
-                out_of_range[j] |= lk.out_of_range;
-                borrowed[j] |= lk.borrowed;
-            }
+        let hz = class_hazards(
+            &prepared,
+            &weights,
+            strength,
+            &d[..n_break],
+            d50,
+            sigma,
+            sigma_prev,
+        );
+        let (exposed, generations) = pop.crush(&hz, options.cascade_depth);
+        for ((&e, &o), &b) in exposed.iter().zip(&hz.out_of_range).zip(&hz.borrowed) {
+            diag.out_of_range_uses += (e && o) as usize;
+            diag.borrowed_bin_uses += (e && b) as usize;
         }
-        // Generation 0: the classes as they stand.
-        let mut exposed = vec![false; n_break];
-        let mut newborn = vec![0.0; n];
-        for j in 0..n_break {
-            exposed[j] = survivors[j] > 0.0 || pending[j] > 0.0;
-            let from_survivors = survivors[j] * h_surv[j];
-            let from_pending = pending[j] * h_new[j];
-            survivors[j] += (pending[j] - from_pending) - from_survivors;
-            pending[j] = 0.0;
-            original[j] -= original[j] * h_surv[j];
-            scatter(from_survivors + from_pending, j, &mut newborn, &mut fines);
-        }
-        // Cascade: newborns checked again at σ with σ_prev = 0.
-        let mut generations = 0;
-        loop {
-            for j in n_break..n {
-                survivors[j] += newborn[j];
-                newborn[j] = 0.0;
-            }
-            if newborn[..n_break].iter().all(|&x| x == 0.0) {
-                break;
-            }
-            if options
-                .cascade_depth
-                .is_some_and(|depth| generations >= depth)
-            {
-                for j in 0..n_break {
-                    pending[j] += newborn[j];
-                }
-                break;
-            }
-            generations += 1;
-            let mut next = vec![0.0; n];
-            for j in 0..n_break {
-                if newborn[j] == 0.0 {
-                    continue;
-                }
-                exposed[j] = true;
-                let crushed = newborn[j] * h_new[j];
-                survivors[j] += newborn[j] - crushed;
-                scatter(crushed, j, &mut next, &mut fines);
-            }
-            newborn = next;
-        }
-        for j in 0..n_break {
-            if exposed[j] {
-                diag.out_of_range_uses += out_of_range[j] as usize;
-                diag.borrowed_bin_uses += borrowed[j] as usize;
-            }
-        }
-        let class_mass: Vec<f64> = survivors.iter().zip(&pending).map(|(s, p)| s + p).collect();
+        let class_mass: Vec<f64> = pop
+            .survivors
+            .iter()
+            .zip(&pop.pending)
+            .map(|(s, p)| s + p)
+            .collect();
         d50 = mass_median(&d, &class_mass);
-        let uncascaded: f64 = pending.iter().sum();
+        let uncascaded: f64 = pop.pending.iter().sum();
         diag.max_generations = diag.max_generations.max(generations);
         diag.uncascaded_mass_max = diag.uncascaded_mass_max.max(uncascaded);
         diag.uncascaded_mass_final = uncascaded;
         steps.push(PredictionStep {
             sigma_v_pa: sigma,
-            crushed_fraction: 1.0 - original.iter().sum::<f64>(),
+            crushed_fraction: 1.0 - pop.original.iter().sum::<f64>(),
             d50_m: d50,
             class_mass,
-            fines,
+            fines: pop.fines,
             uncascaded_mass: uncascaded,
             generations,
         });

@@ -5,6 +5,7 @@ pub mod breakage;
 pub mod compression;
 pub mod grading;
 pub mod packing;
+pub mod prediction;
 pub mod statistics;
 pub mod stress;
 pub mod weibull;

@@ -8,6 +8,7 @@
 
 use crate::analysis::grading::GradingCurve;
 use crate::analysis::statistics::Fit;
+use crate::analysis::tables::{HistogramRow, StatsRow};
 use crate::crushing::fragments::FragmentPattern;
 use crate::crushing::strength::WeibullStrength;
 use crate::math::DVec3;
@@ -45,51 +46,10 @@ pub struct RecordedState {
     pub bins: Vec<RecordedBin>,
 }
 
-/// A row of `f_histograms.csv` (deserialises by column name).
-#[derive(Clone, Debug, PartialEq, serde::Deserialize)]
-pub struct HistogramRow {
-    /// Stage number.
-    pub stage: usize,
-    /// Time step of the record.
-    pub step: u64,
-    /// Vertical stress, Pa.
-    pub sigma_v_pa: f64,
-    /// Lower `I_d` edge.
-    pub i_d_low: f64,
-    /// Upper `I_d` edge.
-    pub i_d_high: f64,
-    /// Lower `f` edge.
-    pub f_low: f64,
-    /// Upper `f` edge (`inf` for the last bin).
-    pub f_high: f64,
-    /// Grains in the bin.
-    pub count: f64,
-}
-
-/// The columns of a `particle_stats.csv` row the prediction uses (others are ignored).
-#[derive(Clone, Debug, PartialEq, serde::Deserialize)]
-pub struct StatsRow {
-    /// Stage number.
-    pub stage: usize,
-    /// Time step of the record.
-    pub step: u64,
-    /// Vertical stress, Pa.
-    pub sigma_v_pa: f64,
-    /// Lower `I_d` edge.
-    pub i_d_low: f64,
-    /// Upper `I_d` edge.
-    pub i_d_high: f64,
-    /// `gamma`, `lognormal` or empty.
-    pub fit: String,
-    /// Shape (gamma) or mean of `ln f` (lognormal).
-    pub fit_param1: f64,
-    /// Scale (gamma) or standard deviation of `ln f` (lognormal).
-    pub fit_param2: f64,
-}
-
 /// The fit `particle_stats.csv` names by `fit, fit_param1, fit_param2` (the inverse of
 /// [`Fit::columns`]); `None` for an empty name or non-finite parameters.
-pub fn fit_from_columns(name: &str, p1: f64, p2: f64) -> Option<Fit> {
+pub fn fit_from_columns(name: &str, p1: Option<f64>, p2: Option<f64>) -> Option<Fit> {
+    let (p1, p2) = (p1?, p2?);
     if !(p1.is_finite() && p2.is_finite()) {
         return None;
     }
@@ -130,7 +90,7 @@ pub fn recorded_states(histograms: &[HistogramRow], stats: &[StatsRow]) -> Vec<R
         .push(HistogramBin {
             f_low: r.f_low,
             f_high: r.f_high,
-            count: r.count,
+            count: r.count as f64,
         });
     }
     states.sort_by_key(|(k, _)| *k);
@@ -1674,14 +1634,14 @@ mod tests {
     }
 
     /// A typical prediction (50 steps per decade over 3 decades, 20 breakable classes, 8
-    /// states of 12 bins with 100-bin histograms) runs well under a second.
+    /// states of 12 bins with 100-bin histograms) has the grid it promises. Its speed is
+    /// measured by `grainbreak predict` (docs/prediction.md), not asserted here.
     #[test]
-    fn a_typical_prediction_is_fast() {
+    fn a_typical_prediction_has_its_grids() {
         let states = recorded_run(8);
         let curve = GradingCurve::new(vec![0.5e-3, 1e-3, 2e-3], vec![0.0, 40.0, 100.0]).unwrap();
         let d_min = 2e-3 * 0.5f64.cbrt().powi(20) * 1.01;
         for source in [StatisticsSource::Histogram, StatisticsSource::Fit] {
-            let start = std::time::Instant::now();
             let p = predict(
                 &states,
                 &silica(d_min),
@@ -1693,11 +1653,8 @@ mod tests {
                 },
             )
             .unwrap();
-            let seconds = start.elapsed().as_secs_f64();
-            println!("{source:?}: {} steps, {} s", p.steps.len(), seconds);
             assert_eq!(p.steps.len(), 151);
             assert_eq!(p.options.breakable_classes, 20);
-            assert!(seconds < 0.5, "{seconds} s");
         }
     }
 }

@@ -2,9 +2,11 @@
 //! Every file is written atomically (temporary name, then rename).
 
 pub mod atomic;
+pub mod figures;
 pub mod output;
 pub mod packing;
 pub mod plot;
+pub mod tables;
 pub mod vtk;
 
 use crate::analysis::grading::GradingCurve;

@@ -1,0 +1,683 @@
+//! The figures of a run (SCIENCE.md §6) and of a comparison of runs, built from the run's
+//! tables and drawn with [`super::plot`]. Stresses are shown in MPa, sizes in mm.
+
+use super::plot::{Axis, Band, Figure, Series, SeriesStyle, write_figure};
+use crate::analysis::compression::{CompressionAnalysis, fit_line};
+use crate::analysis::results::{GradingState, first_unloading};
+use crate::analysis::tables::{CompressionRow, HistogramRow, PredictionRow, StatsRow};
+use std::path::{Path, PathBuf};
+
+/// A figure written to disk, for the report.
+#[derive(Clone, Debug)]
+pub struct FigureFile {
+    /// File stem (`plots/<name>.png` and `.svg`).
+    pub name: String,
+    /// Caption.
+    pub title: String,
+    /// The PNG.
+    pub png: PathBuf,
+}
+
+/// What the figures of one run are drawn from.
+pub struct RunView<'a> {
+    /// Legend name of the run.
+    pub label: String,
+    /// `compression.csv`.
+    pub rows: &'a [CompressionRow],
+    /// `grading.csv`, by state.
+    pub gradings: &'a [GradingState],
+    /// `particle_stats.csv`.
+    pub stats: &'a [StatsRow],
+    /// `f_histograms.csv`.
+    pub histograms: &'a [HistogramRow],
+    /// Compression-curve analysis.
+    pub analysis: &'a CompressionAnalysis,
+    /// The analytic prediction, when there is one.
+    pub prediction: Option<&'a [PredictionRow]>,
+}
+
+fn mpa(s: f64) -> f64 {
+    s / 1e6
+}
+
+fn axis(label: &str, log: bool) -> Axis {
+    Axis {
+        label: label.into(),
+        log,
+        range: None,
+    }
+}
+
+fn series(label: impl Into<String>, points: Vec<(f64, f64)>, style: SeriesStyle) -> Series {
+    Series {
+        label: label.into(),
+        points,
+        style,
+        color: None,
+    }
+}
+
+fn colored(mut s: Series, c: (u8, u8, u8)) -> Series {
+    s.color = Some(c);
+    s
+}
+
+const SIGMA: &str = "vertical stress σ_v (MPa)";
+
+/// Points of a curve, `(x, y)`.
+type Points = Vec<(f64, f64)>;
+
+/// Loading and unloading branches as `(σ_v MPa, y)`; the unloading branch starts at the peak.
+fn branches(
+    rows: &[CompressionRow],
+    y: impl Fn(&CompressionRow) -> Option<f64>,
+) -> (Points, Points) {
+    let k = first_unloading(rows);
+    let pts = |rs: &[CompressionRow]| -> Vec<(f64, f64)> {
+        rs.iter()
+            .filter_map(|r| y(r).map(|v| (mpa(r.sigma_v_pa), v)))
+            .collect()
+    };
+    let load = pts(&rows[..k]);
+    let mut unload = pts(&rows[k..]);
+    if !unload.is_empty()
+        && let Some(&p) = load.last()
+    {
+        unload.insert(0, p);
+    }
+    (load, unload)
+}
+
+fn with_branches(
+    out: &mut Vec<Series>,
+    label: &str,
+    rows: &[CompressionRow],
+    y: impl Fn(&CompressionRow) -> Option<f64>,
+    color: Option<(u8, u8, u8)>,
+) {
+    let (load, unload) = branches(rows, y);
+    let sep = if label.is_empty() { "" } else { ", " };
+    let mut a = series(
+        format!("{label}{sep}loading"),
+        load,
+        SeriesStyle::LinePoints,
+    );
+    a.color = color;
+    out.push(a);
+    if !unload.is_empty() {
+        let mut b = series(
+            format!("{label}{sep}unloading"),
+            unload,
+            SeriesStyle::Dashed,
+        );
+        b.color = color;
+        out.push(b);
+    }
+}
+
+/// The normal compression line fitted in `log e – log σ_v`, drawn over its fit range.
+fn ncl_line(rows: &[CompressionRow], a: &CompressionAnalysis) -> Option<Series> {
+    let (lo, hi) = (a.ncl_fit_low_pa?, a.ncl_fit_high_pa?);
+    let k = first_unloading(rows);
+    let (x, y): (Vec<f64>, Vec<f64>) = rows[..k]
+        .iter()
+        .filter(|r| r.sigma_v_pa >= lo && r.sigma_v_pa <= hi && r.void_ratio > 0.0)
+        .map(|r| (r.sigma_v_pa.log10(), r.void_ratio.log10()))
+        .unzip();
+    let l = fit_line(&x, &y)?;
+    let e = |s: f64| 10f64.powf(l.intercept + l.slope * s.log10());
+    Some(colored(
+        series(
+            format!("NCL fit: slope {:.3}", -l.slope),
+            vec![(mpa(lo), e(lo)), (mpa(hi), e(hi))],
+            SeriesStyle::Dashed,
+        ),
+        (200, 30, 30),
+    ))
+}
+
+/// A state's label: its stress, and "unl." on unloading.
+fn state_label(rows: &[CompressionRow], stage: usize, step: u64, sigma: f64) -> String {
+    let k = first_unloading(rows);
+    let unl = rows
+        .iter()
+        .position(|r| r.stage == stage && r.step == step)
+        .is_some_and(|i| i >= k);
+    format!("{:.3} MPa{}", mpa(sigma), if unl { " (unl.)" } else { "" })
+}
+
+/// Distinct states of the stats table, in order: (stage, step, σ_v).
+fn stat_states(stats: &[StatsRow]) -> Vec<(usize, u64, f64)> {
+    let mut out: Vec<(usize, u64, f64)> = Vec::new();
+    for s in stats {
+        if out.last().is_none_or(|l| (l.0, l.1) != (s.stage, s.step)) {
+            out.push((s.stage, s.step, s.sigma_v_pa));
+        }
+    }
+    out
+}
+
+/// Distinct `I_d` bins of the stats table, by lower edge.
+fn bins(stats: &[StatsRow]) -> Vec<(f64, f64)> {
+    let mut b: Vec<(f64, f64)> = stats.iter().map(|s| (s.i_d_low, s.i_d_high)).collect();
+    b.sort_by(|x, y| x.0.total_cmp(&y.0));
+    b.dedup();
+    b
+}
+
+/// Up to three states for the `p(f | I_d)` figures: the first, the first with crushing and the
+/// last loading state.
+fn chosen_states(v: &RunView) -> Vec<(usize, u64, f64)> {
+    let states = stat_states(v.stats);
+    let k = first_unloading(v.rows);
+    let loading: Vec<_> = states
+        .iter()
+        .copied()
+        .filter(|&(st, sp, _)| {
+            v.rows
+                .iter()
+                .position(|r| r.stage == st && r.step == sp)
+                .is_some_and(|i| i < k)
+        })
+        .collect();
+    let mut chosen = Vec::new();
+    if let Some(&f) = loading.first() {
+        chosen.push(f);
+    }
+    let crushing = v.rows[..k].iter().find(|r| r.n_crushed > 0);
+    if let Some(c) = crushing
+        && let Some(&s) = loading.iter().find(|s| (s.0, s.1) == (c.stage, c.step))
+    {
+        chosen.push(s);
+    }
+    if let Some(&l) = loading.last() {
+        chosen.push(l);
+    }
+    chosen.dedup();
+    chosen
+}
+
+/// Writes every figure of a run into `plots` and returns them in report order.
+pub fn write_run_figures(plots: &Path, v: &RunView) -> anyhow::Result<Vec<FigureFile>> {
+    std::fs::create_dir_all(plots)?;
+    let mut out = Vec::new();
+    let mut emit = |name: &str, fig: Figure| -> anyhow::Result<()> {
+        let (png, _) = write_figure(&plots.join(name), &fig)?;
+        out.push(FigureFile {
+            name: name.into(),
+            title: fig.title.clone(),
+            png,
+        });
+        Ok(())
+    };
+    let fig = |title: &str, x: Axis, y: Axis, series: Vec<Series>| Figure {
+        title: title.into(),
+        x,
+        y,
+        series,
+        bands: Vec::new(),
+    };
+
+    let mut s = Vec::new();
+    with_branches(&mut s, "", v.rows, |r| Some(r.void_ratio), None);
+    emit(
+        "compression",
+        fig(
+            "Compression curve",
+            axis(SIGMA, true),
+            axis("void ratio e", false),
+            s,
+        ),
+    )?;
+
+    let mut s = Vec::new();
+    with_branches(&mut s, "", v.rows, |r| Some(r.void_ratio), None);
+    s.extend(ncl_line(v.rows, v.analysis));
+    emit(
+        "compression_loglog",
+        fig(
+            "log e – log σ_v with the normal compression line",
+            axis(SIGMA, true),
+            axis("void ratio e (log)", true),
+            s,
+        ),
+    )?;
+
+    let s: Vec<Series> = v
+        .gradings
+        .iter()
+        .map(|g| {
+            series(
+                state_label(v.rows, g.stage, g.step, g.sigma_v_pa),
+                g.sieve_m
+                    .iter()
+                    .zip(&g.percent_passing)
+                    .map(|(&d, &p)| (d * 1e3, p))
+                    .collect(),
+                SeriesStyle::Line,
+            )
+        })
+        .collect();
+    emit(
+        "grading",
+        fig(
+            "Grading at each recorded state",
+            axis("sieve size (mm)", true),
+            axis("mass passing (%)", false),
+            s,
+        ),
+    )?;
+
+    let mut s = Vec::new();
+    let load = &v.rows[..first_unloading(v.rows)];
+    let dem = |y: fn(&CompressionRow) -> Option<f64>| -> Vec<(f64, f64)> {
+        load.iter()
+            .filter_map(|r| y(r).map(|b| (mpa(r.sigma_v_pa), b)))
+            .collect()
+    };
+    s.push(colored(
+        series(
+            "B_r (Hardin), DEM",
+            dem(|r| r.br_hardin),
+            SeriesStyle::LinePoints,
+        ),
+        (31, 119, 180),
+    ));
+    s.push(colored(
+        series(
+            "B_r* (Einav), DEM",
+            dem(|r| r.br_einav),
+            SeriesStyle::LinePoints,
+        ),
+        (255, 127, 14),
+    ));
+    if let Some(p) = v.prediction {
+        let pred = |y: fn(&PredictionRow) -> Option<f64>| -> Vec<(f64, f64)> {
+            p.iter()
+                .filter_map(|r| y(r).map(|b| (mpa(r.sigma_v_pa), b)))
+                .collect()
+        };
+        s.push(colored(
+            series(
+                "B_r, prediction",
+                pred(|r| r.br_hardin),
+                SeriesStyle::Dashed,
+            ),
+            (31, 119, 180),
+        ));
+        s.push(colored(
+            series(
+                "B_r*, prediction",
+                pred(|r| r.br_einav),
+                SeriesStyle::Dashed,
+            ),
+            (255, 127, 14),
+        ));
+    }
+    emit(
+        "breakage",
+        fig(
+            "Relative breakage: DEM and analytic prediction",
+            axis(SIGMA, true),
+            axis("relative breakage", false),
+            s,
+        ),
+    )?;
+
+    let mut s = vec![series(
+        "DEM",
+        dem(|r| Some(r.crushed_fraction)),
+        SeriesStyle::LinePoints,
+    )];
+    if let Some(p) = v.prediction {
+        s.push(series(
+            "prediction",
+            p.iter()
+                .map(|r| (mpa(r.sigma_v_pa), r.crushed_fraction))
+                .collect(),
+            SeriesStyle::Dashed,
+        ));
+    }
+    emit(
+        "crushed_fraction",
+        fig(
+            "Crushed mass fraction",
+            axis(SIGMA, true),
+            axis("crushed fraction", false),
+            s,
+        ),
+    )?;
+
+    let all_bins = bins(v.stats);
+    for (n, (stage, step, sigma)) in chosen_states(v).into_iter().enumerate() {
+        let s: Vec<Series> = all_bins
+            .iter()
+            .filter_map(|&(lo, hi)| {
+                let h: Vec<&HistogramRow> = v
+                    .histograms
+                    .iter()
+                    .filter(|h| h.stage == stage && h.step == step && h.i_d_low == lo)
+                    .collect();
+                let total: usize = h.iter().map(|h| h.count).sum();
+                (total >= 5).then(|| {
+                    series(
+                        format!("I_d {lo:.3}–{hi:.3} ({total})"),
+                        h.iter()
+                            .filter(|h| h.f_high.is_finite())
+                            .map(|h| {
+                                let w = h.f_high - h.f_low;
+                                (
+                                    0.5 * (h.f_low + h.f_high),
+                                    h.count as f64 / (total as f64 * w),
+                                )
+                            })
+                            .collect(),
+                        SeriesStyle::LinePoints,
+                    )
+                })
+            })
+            .collect();
+        emit(
+            &format!("f_distribution_{}", n + 1),
+            fig(
+                &format!("p(f | I_d) at σ_v = {:.3} MPa", mpa(sigma)),
+                axis("f = σ_t / σ_v", false),
+                axis("probability density", false),
+                s,
+            ),
+        )?;
+    }
+
+    let states = stat_states(v.stats);
+    let s: Vec<Series> = all_bins
+        .iter()
+        .filter_map(|&(lo, hi)| {
+            let pts: Vec<(f64, f64)> = v
+                .stats
+                .iter()
+                .filter(|r| r.i_d_low == lo && r.stage > 0)
+                .filter(|r| {
+                    states
+                        .iter()
+                        .position(|s| (s.0, s.1) == (r.stage, r.step))
+                        .is_some_and(|i| i > 0)
+                })
+                .map(|r| (mpa(r.sigma_v_pa), r.p_crush))
+                .collect();
+            pts.iter()
+                .any(|p| p.1 > 0.0)
+                .then(|| series(format!("I_d {lo:.3}–{hi:.3}"), pts, SeriesStyle::LinePoints))
+        })
+        .collect();
+    emit(
+        "crushing_probability",
+        fig(
+            "Crushing probability per I_d bin since the previous state",
+            axis(SIGMA, true),
+            axis("fraction of the bin crushed", false),
+            s,
+        ),
+    )?;
+
+    let mut s = Vec::new();
+    with_branches(&mut s, "", v.rows, |r| Some(r.k0), None);
+    emit(
+        "k0",
+        fig(
+            "Lateral stress ratio K₀",
+            axis(SIGMA, true),
+            axis("K₀ = σ_h / σ_v", false),
+            s,
+        ),
+    )?;
+    Ok(out)
+}
+
+/// One run of a comparison, with the spread of its seeds when it stands for several.
+pub struct ComparedRun<'a> {
+    /// Legend name.
+    pub label: String,
+    /// Its runs (one per seed): `compression.csv` rows, gradings, stats.
+    pub seeds: Vec<RunView<'a>>,
+}
+
+/// Mean and range over seeds of `y` at each loading state (seeds matched by state index).
+fn seed_band(
+    c: &ComparedRun,
+    y: impl Fn(&CompressionRow) -> Option<f64>,
+) -> (Vec<(f64, f64)>, Option<Band>) {
+    let loads: Vec<&[CompressionRow]> = c
+        .seeds
+        .iter()
+        .map(|v| &v.rows[..first_unloading(v.rows)])
+        .collect();
+    let n = loads.iter().map(|l| l.len()).min().unwrap_or(0);
+    let (mut mean, mut bx, mut lo, mut hi) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for k in 0..n {
+        let vals: Vec<(f64, f64)> = loads
+            .iter()
+            .filter_map(|l| y(&l[k]).map(|v| (l[k].sigma_v_pa, v)))
+            .collect();
+        if vals.is_empty() {
+            continue;
+        }
+        let s = vals.iter().map(|v| v.0).sum::<f64>() / vals.len() as f64;
+        let m = vals.iter().map(|v| v.1).sum::<f64>() / vals.len() as f64;
+        mean.push((mpa(s), m));
+        bx.push(mpa(s));
+        lo.push(vals.iter().map(|v| v.1).fold(f64::INFINITY, f64::min));
+        hi.push(vals.iter().map(|v| v.1).fold(f64::NEG_INFINITY, f64::max));
+    }
+    let band = (c.seeds.len() > 1).then(|| Band {
+        label: String::new(),
+        x: bx,
+        lower: lo,
+        upper: hi,
+        color: None,
+    });
+    (mean, band)
+}
+
+/// Laboratory data overlaid on a comparison.
+pub struct LabOverlay<'a> {
+    /// Compression curve `(σ_v Pa, e)`.
+    pub curve: &'a [(f64, f64)],
+    /// Grading `(sieve m, percent passing)`, if given.
+    pub grading: Option<&'a [(f64, f64)]>,
+}
+
+/// Writes the comparison figures of several runs (each with its seeds as a band) into `plots`.
+pub fn write_comparison_figures(
+    plots: &Path,
+    runs: &[ComparedRun],
+    lab: Option<&LabOverlay>,
+) -> anyhow::Result<Vec<FigureFile>> {
+    std::fs::create_dir_all(plots)?;
+    let mut out = Vec::new();
+    let mut emit = |name: &str, fig: Figure| -> anyhow::Result<()> {
+        let (png, _) = write_figure(&plots.join(name), &fig)?;
+        out.push(FigureFile {
+            name: name.into(),
+            title: fig.title.clone(),
+            png,
+        });
+        Ok(())
+    };
+    let palette = |k: usize| -> (u8, u8, u8) {
+        const P: [(u8, u8, u8); 8] = [
+            (31, 119, 180),
+            (255, 127, 14),
+            (44, 160, 44),
+            (214, 39, 40),
+            (148, 103, 189),
+            (140, 86, 75),
+            (227, 119, 194),
+            (127, 127, 127),
+        ];
+        P[k % P.len()]
+    };
+    let banded = |title: &str,
+                  ylabel: &str,
+                  ylog: bool,
+                  y: &dyn Fn(&CompressionRow) -> Option<f64>,
+                  lab_pts: Option<Vec<(f64, f64)>>| {
+        let mut series_v = Vec::new();
+        let mut bands = Vec::new();
+        for (k, c) in runs.iter().enumerate() {
+            let (mean, band) = seed_band(c, y);
+            let n = c.seeds.len();
+            let label = if n > 1 {
+                format!("{} (mean of {n} seeds, band = range)", c.label)
+            } else {
+                c.label.clone()
+            };
+            series_v.push(colored(
+                series(label, mean, SeriesStyle::LinePoints),
+                palette(k),
+            ));
+            if let Some(mut b) = band {
+                b.color = Some(palette(k));
+                bands.push(b);
+            }
+        }
+        if let Some(p) = lab_pts {
+            series_v.push(colored(
+                series("laboratory", p, SeriesStyle::Points),
+                (0, 0, 0),
+            ));
+        }
+        Figure {
+            title: title.into(),
+            x: axis(SIGMA, true),
+            y: axis(ylabel, ylog),
+            series: series_v,
+            bands,
+        }
+    };
+    let lab_e = lab.map(|l| l.curve.iter().map(|&(s, e)| (mpa(s), e)).collect());
+    emit(
+        "compare_compression",
+        banded(
+            "Compression curves (loading)",
+            "void ratio e",
+            false,
+            &|r| Some(r.void_ratio),
+            lab_e,
+        ),
+    )?;
+    emit(
+        "compare_breakage",
+        banded(
+            "Hardin's relative breakage B_r",
+            "B_r",
+            false,
+            &|r| r.br_hardin,
+            None,
+        ),
+    )?;
+    emit(
+        "compare_k0",
+        banded("K₀ on loading", "K₀", false, &|r| Some(r.k0), None),
+    )?;
+
+    let mut s = Vec::new();
+    for (k, c) in runs.iter().enumerate() {
+        if let Some(v) = c.seeds.first() {
+            for (g, style) in [
+                (v.gradings.first(), SeriesStyle::Dashed),
+                (last_loading_grading(v), SeriesStyle::Line),
+            ] {
+                if let Some(g) = g {
+                    s.push(colored(
+                        series(
+                            format!("{} at {:.3} MPa", c.label, mpa(g.sigma_v_pa)),
+                            g.sieve_m
+                                .iter()
+                                .zip(&g.percent_passing)
+                                .map(|(&d, &p)| (d * 1e3, p))
+                                .collect(),
+                            style,
+                        ),
+                        palette(k),
+                    ));
+                }
+            }
+        }
+    }
+    if let Some(g) = lab.and_then(|l| l.grading) {
+        s.push(colored(
+            series(
+                "laboratory",
+                g.iter().map(|&(d, p)| (d * 1e3, p)).collect(),
+                SeriesStyle::LinePoints,
+            ),
+            (0, 0, 0),
+        ));
+    }
+    emit(
+        "compare_grading",
+        Figure {
+            title: "Gradings: initial (dashed) and at the largest stress (first seed)".into(),
+            x: axis("sieve size (mm)", true),
+            y: axis("mass passing (%)", false),
+            series: s,
+            bands: Vec::new(),
+        },
+    )?;
+
+    // Per-bin crushing probability against I_d over the whole loading: crushed / grains seen.
+    let s: Vec<Series> = runs
+        .iter()
+        .enumerate()
+        .map(|(k, c)| {
+            let mut per_bin: Vec<(f64, f64, f64)> = Vec::new(); // (I_d mid, crushed, count)
+            for v in &c.seeds {
+                for r in v.stats.iter().filter(|r| r.stage > 0) {
+                    let mid = (r.i_d_low * r.i_d_high).sqrt();
+                    let e = match per_bin.iter_mut().find(|b| b.0 == mid) {
+                        Some(e) => e,
+                        None => {
+                            per_bin.push((mid, 0.0, 0.0));
+                            per_bin.last_mut().expect("just pushed")
+                        }
+                    };
+                    e.1 += r.p_crush;
+                    e.2 += 1.0;
+                }
+            }
+            per_bin.sort_by(|a, b| a.0.total_cmp(&b.0));
+            colored(
+                series(
+                    c.label.clone(),
+                    per_bin
+                        .into_iter()
+                        .filter(|b| b.2 > 0.0)
+                        .map(|b| (b.0, b.1 / b.2))
+                        .collect(),
+                    SeriesStyle::LinePoints,
+                ),
+                palette(k),
+            )
+        })
+        .collect();
+    emit(
+        "compare_crushing_probability",
+        Figure {
+            title: "Mean crushing probability per state against I_d".into(),
+            x: axis("diameter index I_d = d / d50", true),
+            y: axis("fraction of the bin crushed per state", false),
+            series: s,
+            bands: Vec::new(),
+        },
+    )?;
+    Ok(out)
+}
+
+/// The grading at the largest loading stress.
+pub fn last_loading_grading<'a>(v: &RunView<'a>) -> Option<&'a GradingState> {
+    let k = first_unloading(v.rows);
+    let last = v.rows[..k].last()?;
+    v.gradings
+        .iter()
+        .find(|g| g.stage == last.stage && g.step == last.step)
+}

@@ -4,7 +4,8 @@
 
 use super::breakage::{PassingCurve, breakage_indices, characteristic_sizes};
 use super::compression::{CompressionAnalysis, CompressionState, analyze_compression};
-use super::tables::{CompressionRow, GradingRow};
+use super::prediction::Prediction;
+use super::tables::{CompressionRow, GradingRow, PredictionGradingRow, PredictionRow};
 
 /// What the breakage indices are measured against.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
@@ -222,6 +223,54 @@ pub fn loading_branch(rows: &[CompressionRow]) -> Vec<(f64, f64)> {
         }
     }
     out
+}
+
+/// The tables of a prediction on the sieves `sieves_m`: per stress its crushed fraction,
+/// breakage indices (against the prediction's own initial grading, so both start at 0) and
+/// `d₅₀`, and its grading.
+pub fn prediction_tables(
+    p: &Prediction,
+    sieves_m: &[f64],
+    s: &BreakageSettings,
+) -> (Vec<PredictionRow>, Vec<PredictionGradingRow>) {
+    let initial = p.initial_percent_passing(sieves_m);
+    let initial_curve = PassingCurve::new(sieves_m, &initial);
+    let d_max = largest_size(&GradingState {
+        stage: 0,
+        step: 0,
+        sigma_v_pa: 0.0,
+        sieve_m: sieves_m.to_vec(),
+        percent_passing: initial.clone(),
+    });
+    let (mut rows, mut grading) = (Vec::new(), Vec::new());
+    for (k, st) in p.steps.iter().enumerate() {
+        let passing = p.percent_passing(k, sieves_m);
+        let b = breakage_indices(
+            initial_curve,
+            PassingCurve::new(sieves_m, &passing),
+            s.lower_size_m,
+            d_max,
+            s.ultimate_fractal_dimension,
+        );
+        rows.push(PredictionRow {
+            sigma_v_pa: st.sigma_v_pa,
+            crushed_fraction: st.crushed_fraction,
+            br_hardin: b.br_hardin,
+            br_einav: b.br_einav,
+            d50_m: st.d50_m,
+        });
+        grading.extend(
+            sieves_m
+                .iter()
+                .zip(&passing)
+                .map(|(&sieve_m, &percent_passing)| PredictionGradingRow {
+                    sigma_v_pa: st.sigma_v_pa,
+                    sieve_m,
+                    percent_passing,
+                }),
+        );
+    }
+    (rows, grading)
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
 //! The `grainbreak` command line: subcommands, progress bars and exit codes
 //! (0 success, 2 bad config or arguments, 1 failure during a run).
 
+mod results;
 mod run;
 
 use clap::{Parser, Subcommand};
@@ -59,6 +60,57 @@ enum Command {
         /// Worker threads (0 = all cores).
         #[arg(long, default_value_t = 0)]
         threads: usize,
+    },
+    /// Recompute every derived result of a finished run (columns, analysis, prediction, plots,
+    /// report) from its files, without rerunning the DEM.
+    Analyze {
+        /// Run folder.
+        dir: PathBuf,
+    },
+    /// Analytic prediction of crushing (SCIENCE.md §4) from a run's measured p(f | I_d).
+    Predict {
+        /// TOML config for the strength, pattern and options (default: the run's config.toml
+        /// beside the statistics, else the embedded default).
+        config: Option<PathBuf>,
+        /// A run's `particle_stats.csv` (its `f_histograms.csv` and `grading.csv` beside it are
+        /// used when present).
+        #[arg(long)]
+        stats: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Overlay finished runs (and laboratory data) in one set of plots and one report.
+    Compare {
+        /// Run folders, or folders of runs (seeds of one config, shown as a band).
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Laboratory compression curve, CSV `sigma_v_pa,void_ratio`.
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Laboratory grading, CSV `sieve_m,percent_passing` (with --data).
+        #[arg(long)]
+        grading: Option<PathBuf>,
+        /// Output folder (only it is written).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Run every config of a study folder with several seeds, then compare them.
+    Study {
+        /// Folder of `*.toml` configs (for example examples/grading_study).
+        folder: PathBuf,
+        /// Output folder: one subfolder per config, one `seed-N` per seed, and `comparison/`.
+        #[arg(long)]
+        out: PathBuf,
+        /// Seeds per config.
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        /// Runs at a time, one thread each (0 = one per core).
+        #[arg(long, default_value_t = 0)]
+        jobs: usize,
+        /// Laboratory compression curve to overlay.
+        #[arg(long)]
+        data: Option<PathBuf>,
     },
     /// Run the shared peer benchmark problem and print its speed.
     Bench {
@@ -141,6 +193,21 @@ pub fn main() -> i32 {
             tiles,
             json,
         } => run::bench(threads, steps, warmup, tiles, json),
+        Command::Analyze { dir } => results::analyze(&dir),
+        Command::Predict { config, stats, out } => results::predict(config, &stats, &out),
+        Command::Compare {
+            dirs,
+            data,
+            grading,
+            out,
+        } => results::compare(&dirs, data.as_deref(), grading.as_deref(), &out),
+        Command::Study {
+            folder,
+            out,
+            seeds,
+            jobs,
+            data,
+        } => results::study(&folder, &out, seeds, jobs, data.as_deref()),
         Command::SingleParticle {
             config,
             out,

@@ -115,9 +115,6 @@ pub fn run(
         &test.world.particles.radius,
     )
     .map_err(Failure::run)?;
-    if cfg.output.plots && !output.records().is_empty() {
-        output.write_plots().map_err(Failure::run)?;
-    }
     let summary = summary_json(
         &test,
         &output,
@@ -133,6 +130,9 @@ pub fn run(
             .as_bytes(),
     )
     .map_err(Failure::run)?;
+    if !output.records().is_empty() {
+        crate::io::run_folder::derive_all(&dir, cfg.output.plots).map_err(Failure::run)?;
+    }
     result.map_err(|e| {
         Failure::run(e.context(format!(
             "the run stopped; files up to the last recorded state are in {}",

@@ -197,6 +197,35 @@ fn chosen_states(v: &RunView) -> Vec<(usize, u64, f64)> {
     chosen
 }
 
+/// Bins with fewer grains are left out of the `p(f | I_d)` figures: their histograms are noise.
+const MIN_GRAINS_FOR_DENSITY: usize = 20;
+
+/// Width of the `f` classes of the `p(f | I_d)` figures (the table's 0.1 is too fine to read).
+const DENSITY_WIDTH: f64 = 0.25;
+
+/// Probability density of `f` on classes of [`DENSITY_WIDTH`] from 0 to the largest finite
+/// `f`, empty classes drawn at 0, as a step line.
+fn density(h: &[&HistogramRow], total: usize) -> Vec<(f64, f64)> {
+    let top = h
+        .iter()
+        .filter(|r| r.f_high.is_finite())
+        .map(|r| r.f_high)
+        .fold(0.0, f64::max);
+    let n = (top / DENSITY_WIDTH).ceil() as usize;
+    let mut counts = vec![0usize; n];
+    for r in h.iter().filter(|r| r.f_high.is_finite()) {
+        let k = ((0.5 * (r.f_low + r.f_high)) / DENSITY_WIDTH) as usize;
+        counts[k.min(n.saturating_sub(1))] += r.count;
+    }
+    let mut pts = Vec::with_capacity(2 * n);
+    for (k, &c) in counts.iter().enumerate() {
+        let y = c as f64 / (total as f64 * DENSITY_WIDTH);
+        pts.push((k as f64 * DENSITY_WIDTH, y));
+        pts.push(((k + 1) as f64 * DENSITY_WIDTH, y));
+    }
+    pts
+}
+
 /// Writes every figure of a run into `plots` and returns them in report order.
 pub fn write_run_figures(plots: &Path, v: &RunView) -> anyhow::Result<Vec<FigureFile>> {
     std::fs::create_dir_all(plots)?;
@@ -359,20 +388,11 @@ pub fn write_run_figures(plots: &Path, v: &RunView) -> anyhow::Result<Vec<Figure
                     .filter(|h| h.stage == stage && h.step == step && h.i_d_low == lo)
                     .collect();
                 let total: usize = h.iter().map(|h| h.count).sum();
-                (total >= 5).then(|| {
+                (total >= MIN_GRAINS_FOR_DENSITY).then(|| {
                     series(
-                        format!("I_d {lo:.3}–{hi:.3} ({total})"),
-                        h.iter()
-                            .filter(|h| h.f_high.is_finite())
-                            .map(|h| {
-                                let w = h.f_high - h.f_low;
-                                (
-                                    0.5 * (h.f_low + h.f_high),
-                                    h.count as f64 / (total as f64 * w),
-                                )
-                            })
-                            .collect(),
-                        SeriesStyle::LinePoints,
+                        format!("I_d {lo:.3}–{hi:.3} ({total} grains)"),
+                        density(&h, total),
+                        SeriesStyle::Line,
                     )
                 })
             })

@@ -2,10 +2,13 @@
 //! Every file is written atomically (temporary name, then rename).
 
 pub mod atomic;
+pub mod compare;
 pub mod figures;
 pub mod output;
 pub mod packing;
 pub mod plot;
+pub mod report;
+pub mod run_folder;
 pub mod tables;
 pub mod vtk;
 

@@ -3,15 +3,17 @@
 //! files up to its last recorded state.
 
 use super::atomic::{write_atomic, write_bytes_atomic};
-use super::{plot, vtk};
+use super::run_folder::breakage_settings;
+use super::vtk;
+use crate::analysis::breakage::{crushed_fraction, percent_passing, sieve_series};
+use crate::analysis::results::{GradingState, derive_compression_columns};
 use crate::analysis::stress::particle_stresses;
+use crate::analysis::tables::CompressionRow;
 use crate::protocol::oedometer::StageProgress;
 use crate::protocol::{Observer, OedometerTest, Record};
 use anyhow::Context;
 use std::path::{Path, PathBuf};
 
-/// Columns of `compression.csv`.
-pub const COMPRESSION_COLUMNS: &str = "stage,step,target_pa,sigma_v_pa,sigma_top_pa,sigma_bottom_pa,sigma_h_pa,void_ratio,axial_strain,k0,coordination_number,n_particles,n_crushed,unbalanced_force_ratio,inertial_number,height_m";
 /// Columns of `energy.csv`.
 pub const ENERGY_COLUMNS: &str = "stage,step,boundary_work_j,gravity_work_j,elastic_j,kinetic_j,friction_j,viscous_j,local_damping_j,replacement_j,stiffening_j,residual_j";
 
@@ -40,6 +42,9 @@ pub struct RunOutput {
     /// Write VTK files.
     pub vtk: bool,
     records: Vec<Record>,
+    rows: Vec<CompressionRow>,
+    gradings: Vec<GradingState>,
+    sieves: Vec<f64>,
     stats_rows: Vec<String>,
     histogram_rows: Vec<String>,
     vtk_entries: Vec<(f64, String)>,
@@ -65,6 +70,9 @@ impl RunOutput {
             dir: dir.into(),
             vtk,
             records: Vec::new(),
+            rows: Vec::new(),
+            gradings: Vec::new(),
+            sieves: Vec::new(),
             stats_rows: Vec::new(),
             histogram_rows: Vec::new(),
             vtk_entries: Vec::new(),
@@ -138,34 +146,57 @@ impl RunOutput {
         })
     }
 
+    /// The grading and the measured row of `compression.csv` of the state just recorded.
+    fn measure_state(&mut self, t: &OedometerTest, rec: &Record) {
+        let p = &t.world.particles;
+        let c = &t.config;
+        let d: Vec<f64> = p.radius.iter().map(|r| 2.0 * r).collect();
+        if self.sieves.is_empty() {
+            // Fixed for the run, so every state shares the sieves: from below the finest
+            // fragment the comminution limit allows (apollonian's d/3) to above the largest grain.
+            let (lo, hi) = d
+                .iter()
+                .fold((f64::INFINITY, 0.0f64), |(a, b), &x| (a.min(x), b.max(x)));
+            let lower = c.analysis.lower_size_m(c.crushing.d_min_m);
+            self.sieves = sieve_series(lo.min(lower).min(c.crushing.d_min_m / 3.0), hi);
+        }
+        let lost_kg = t.crusher.mass_lost_kg;
+        let lost_volume = lost_kg / c.material.density_kg_m3;
+        self.gradings.push(GradingState {
+            stage: rec.stage,
+            step: rec.step,
+            sigma_v_pa: rec.state.sigma_v_pa,
+            percent_passing: percent_passing(&d, lost_volume, &self.sieves),
+            sieve_m: self.sieves.clone(),
+        });
+        let s = &rec.state;
+        self.rows.push(CompressionRow {
+            stage: rec.stage,
+            step: rec.step,
+            target_pa: rec.target_pa,
+            sigma_v_pa: s.sigma_v_pa,
+            sigma_top_pa: s.sigma_top_pa,
+            sigma_bottom_pa: s.sigma_bottom_pa,
+            sigma_h_pa: s.sigma_h_pa,
+            void_ratio: s.void_ratio,
+            axial_strain: rec.axial_strain,
+            k0: s.k0,
+            coordination_number: s.coordination_number,
+            n_particles: rec.n_particles,
+            n_crushed: rec.n_crushed,
+            unbalanced_force_ratio: s.unbalanced_force_ratio,
+            inertial_number: rec.inertial_number,
+            height_m: s.height_m,
+            crushed_fraction: crushed_fraction(&p.mass, &p.generation, lost_kg),
+            ..Default::default()
+        });
+        derive_compression_columns(&mut self.rows, &self.gradings, &breakage_settings(c));
+    }
+
     fn write_tables(&self) -> std::io::Result<()> {
-        write_atomic(&self.dir.join("compression.csv"), |w| {
-            writeln!(w, "{COMPRESSION_COLUMNS}")?;
-            for r in &self.records {
-                let s = &r.state;
-                writeln!(
-                    w,
-                    "{},{},{:e},{:e},{:e},{:e},{:e},{:.8},{:.8e},{:.6},{:.6},{},{},{:.4e},{:.4e},{:e}",
-                    r.stage,
-                    r.step,
-                    r.target_pa,
-                    s.sigma_v_pa,
-                    s.sigma_top_pa,
-                    s.sigma_bottom_pa,
-                    s.sigma_h_pa,
-                    s.void_ratio,
-                    r.axial_strain,
-                    s.k0,
-                    s.coordination_number,
-                    r.n_particles,
-                    r.n_crushed,
-                    s.unbalanced_force_ratio,
-                    r.inertial_number,
-                    s.height_m
-                )?;
-            }
-            Ok(())
-        })?;
+        super::tables::write_rows(&self.dir.join("compression.csv"), &self.rows)?;
+        let grading: Vec<_> = self.gradings.iter().flat_map(|g| g.rows()).collect();
+        super::tables::write_rows(&self.dir.join("grading.csv"), &grading)?;
         write_atomic(&self.dir.join("energy.csv"), |w| {
             writeln!(w, "{ENERGY_COLUMNS}")?;
             for r in &self.records {
@@ -260,34 +291,6 @@ impl RunOutput {
         vtk::write_pvd(&self.dir.join("contacts.pvd"), &self.contact_entries)
     }
 
-    /// Writes the compression plot from the records so far.
-    pub fn write_plots(&self) -> anyhow::Result<()> {
-        let peak = self.records.iter().map(|r| r.target_pa).fold(0.0, f64::max);
-        let k_peak = self
-            .records
-            .iter()
-            .position(|r| r.target_pa == peak)
-            .unwrap_or(0);
-        let pts = |rs: &[Record]| {
-            rs.iter()
-                .map(|r| (r.state.sigma_v_pa, r.state.void_ratio))
-                .collect::<Vec<_>>()
-        };
-        let (load, unload) = self.records.split_at((k_peak + 1).min(self.records.len()));
-        let mut unload_pts = pts(unload);
-        if let Some(last) = load.last()
-            && !unload_pts.is_empty()
-        {
-            unload_pts.insert(0, (last.state.sigma_v_pa, last.state.void_ratio));
-        }
-        plot::compression_curve(
-            &self.dir.join("plots").join("compression"),
-            &pts(load),
-            &unload_pts,
-        )?;
-        Ok(())
-    }
-
     /// The records written so far.
     pub fn records(&self) -> &[Record] {
         &self.records
@@ -302,6 +305,7 @@ impl Observer for RunOutput {
 
     fn record(&mut self, t: &OedometerTest, rec: &Record) -> anyhow::Result<()> {
         self.records.push(*rec);
+        self.measure_state(t, rec);
         self.write_tables()?;
         self.write_crushing_tables(t, rec)?;
         if self.vtk {

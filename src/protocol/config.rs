@@ -412,6 +412,36 @@ impl Default for OutputConfig {
     }
 }
 
+/// Derived results: breakage indices and the analytic prediction.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AnalysisConfig {
+    /// Hardin's cut-off size, m (the comminution limit is used when larger).
+    pub hardin_cutoff_m: f64,
+    /// Fractal dimension `D` of Einav's ultimate grading (0 < D < 3).
+    pub ultimate_fractal_dimension: f64,
+    /// The analytic prediction (SCIENCE.md §4).
+    pub prediction: crate::analysis::prediction::PredictionOptions,
+}
+
+impl Default for AnalysisConfig {
+    fn default() -> Self {
+        AnalysisConfig {
+            hardin_cutoff_m: crate::analysis::breakage::HARDIN_CUTOFF_M,
+            ultimate_fractal_dimension: crate::analysis::breakage::ULTIMATE_FRACTAL_DIMENSION,
+            prediction: Default::default(),
+        }
+    }
+}
+
+impl AnalysisConfig {
+    /// The lower size of the breakage indices, m: the cut-off or the comminution limit
+    /// `d_min_m`, whichever is larger.
+    pub fn lower_size_m(&self, d_min_m: f64) -> f64 {
+        self.hardin_cutoff_m.max(d_min_m)
+    }
+}
+
 /// A whole run.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -432,6 +462,8 @@ pub struct Config {
     pub crushing: CrushingConfig,
     /// Outputs.
     pub output: OutputConfig,
+    /// Derived results.
+    pub analysis: AnalysisConfig,
     /// Folder that relative paths in the config are taken from (not a key).
     #[serde(skip)]
     pub base_dir: PathBuf,
@@ -685,6 +717,32 @@ impl Config {
                 "crushing.sibling_force_cap",
                 k.sibling_force_cap,
                 "a fraction, 0 < value <= 1",
+            ));
+        }
+        let a = &self.analysis;
+        pos("analysis.hardin_cutoff_m", a.hardin_cutoff_m)?;
+        range(
+            "analysis.ultimate_fractal_dimension",
+            a.ultimate_fractal_dimension,
+            0.0,
+            3.0,
+            "0 < D < 3 (2.5 for crushed sands)",
+        )?;
+        let pr = &a.prediction;
+        if !(pr.steps_per_decade >= 1.0 && pr.steps_per_decade <= 10_000.0) {
+            return Err(bad(
+                "analysis.prediction.steps_per_decade",
+                pr.steps_per_decade,
+                "1 <= value <= 10000 (default 50)",
+            ));
+        }
+        if let Some([lo, hi]) = pr.sigma_range_pa
+            && !(lo > 0.0 && hi > lo && hi.is_finite())
+        {
+            return Err(bad(
+                "analysis.prediction.sigma_range_pa",
+                format!("[{lo}, {hi}]"),
+                "[low, high] in Pa with 0 < low < high",
             ));
         }
         let v = &self.solver;

@@ -33,6 +33,9 @@ enum Command {
         /// Random seed (overrides solver.seed).
         #[arg(long)]
         seed: Option<u64>,
+        /// Replace the run already in `--out` (its files only).
+        #[arg(long)]
+        overwrite: bool,
     },
     /// Print the default config with a comment on every key.
     Example,
@@ -132,6 +135,9 @@ enum Command {
     },
 }
 
+/// Exit status of a run stopped by a signal (128 + SIGINT, as shells report Ctrl-C).
+pub const EXIT_INTERRUPTED: i32 = 130;
+
 /// A failure with its exit status.
 pub struct Failure {
     code: i32,
@@ -143,6 +149,13 @@ impl Failure {
     pub fn usage(error: impl Into<anyhow::Error>) -> Self {
         Failure {
             code: 2,
+            error: error.into(),
+        }
+    }
+    /// Stopped by SIGINT or SIGTERM: exit status [`EXIT_INTERRUPTED`].
+    pub fn interrupted(error: impl Into<anyhow::Error>) -> Self {
+        Failure {
+            code: EXIT_INTERRUPTED,
             error: error.into(),
         }
     }
@@ -180,7 +193,8 @@ pub fn main() -> i32 {
             packing,
             threads,
             seed,
-        } => run::run(config, out, packing, threads, seed),
+            overwrite,
+        } => run::run(config, out, packing, threads, seed, overwrite),
         Command::Example => {
             print!("{}", crate::protocol::config::EXAMPLE_CONFIG);
             Ok(())

@@ -56,6 +56,87 @@ fn progress_reporter(bar: ProgressBar, plain: bool) -> impl FnMut(&StageProgress
     }
 }
 
+/// Entries a run writes into its folder; `--overwrite` removes these and nothing else.
+pub const RUN_ENTRIES: &[&str] = &[
+    "config.toml",
+    "summary.json",
+    "compression.csv",
+    "energy.csv",
+    "grading.csv",
+    "crush_events.csv",
+    "particle_stats.csv",
+    "f_histograms.csv",
+    "packing_initial.csv",
+    "packing_final.csv",
+    "particles.pvd",
+    "contacts.pvd",
+    "report.html",
+    "checkpoint.bin",
+    "checkpoint.prev.bin",
+    "vtk",
+    "plots",
+    "prediction",
+    "fault",
+];
+
+/// Refuses an output folder that holds anything but a run, and a run unless `overwrite`
+/// (whose files are then removed, and only they).
+fn prepare_out_dir(dir: &Path, overwrite: bool) -> Result<(), Failure> {
+    let Ok(mut entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    if entries.next().is_none() {
+        return Ok(());
+    }
+    if !dir.join("config.toml").exists() {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--out {} exists, is not empty and is not a grainbreak run folder: choose a new or empty folder",
+            dir.display()
+        )));
+    }
+    if !overwrite {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--out {} already holds a run: pass --overwrite to replace it, or continue it with `grainbreak resume {}`",
+            dir.display(),
+            dir.display()
+        )));
+    }
+    for e in RUN_ENTRIES {
+        let p = dir.join(e);
+        let r = if p.is_dir() {
+            std::fs::remove_dir_all(&p)
+        } else if p.exists() {
+            std::fs::remove_file(&p)
+        } else {
+            Ok(())
+        };
+        r.map_err(|err| Failure::run(anyhow::anyhow!("cannot remove {}: {err}", p.display())))?;
+    }
+    Ok(())
+}
+
+/// The flag a first SIGINT/SIGTERM sets (the run then stops at its next check and writes what
+/// it has); a second signal exits at once. Files are only ever replaced by renames, so none is
+/// left half-written either way.
+fn stop_flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, OnceLock};
+    static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+    FLAG.get_or_init(|| {
+        let flag = Arc::new(AtomicBool::new(false));
+        let f = flag.clone();
+        let _ = ctrlc::set_handler(move || {
+            if f.swap(true, Ordering::SeqCst) {
+                eprintln!("\nsecond signal: exiting now");
+                std::process::exit(super::EXIT_INTERRUPTED);
+            }
+            eprintln!("\nsignal: stopping at the next check and writing the outputs (signal again to exit at once)");
+        });
+        flag
+    })
+    .clone()
+}
+
 /// `grainbreak run`.
 pub fn run(
     config: Option<PathBuf>,
@@ -63,6 +144,7 @@ pub fn run(
     packing_file: Option<PathBuf>,
     threads: Option<usize>,
     seed: Option<u64>,
+    overwrite: bool,
 ) -> Result<(), Failure> {
     let mut cfg = load_config(config.as_deref())?;
     if let Some(t) = threads {
@@ -79,7 +161,9 @@ pub fn run(
     };
     let n_threads = init_threads(cfg.solver.threads)?;
     let dir = out.unwrap_or_else(default_out_dir);
+    prepare_out_dir(&dir, overwrite)?;
     let mut output = RunOutput::create(&dir, cfg.output.vtk).map_err(Failure::run)?;
+    output.stop = stop_flag();
     crate::io::atomic::write_bytes_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())
         .map_err(Failure::run)?;
 
@@ -132,6 +216,12 @@ pub fn run(
     .map_err(Failure::run)?;
     if !output.records().is_empty() {
         crate::io::run_folder::derive_all(&dir, cfg.output.plots).map_err(Failure::run)?;
+    }
+    if output.stop.load(std::sync::atomic::Ordering::SeqCst) {
+        return Err(Failure::interrupted(anyhow::anyhow!(
+            "interrupted: the files up to the last recorded state are in {}",
+            dir.display()
+        )));
     }
     result.map_err(|e| {
         Failure::run(e.context(format!(

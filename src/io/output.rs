@@ -51,7 +51,12 @@ pub struct RunOutput {
     contact_entries: Vec<(f64, String)>,
     /// Progress callback (progress bar).
     pub on_progress: Box<dyn FnMut(&StageProgress)>,
+    /// Set (by a signal handler) to stop the run at the next equilibrium check.
+    pub stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
+
+/// The message a run stopped by [`RunOutput::stop`] ends with.
+pub const INTERRUPTED: &str = "interrupted by a signal";
 
 impl RunOutput {
     /// Creates the folder (and `vtk/`, `plots/`).
@@ -78,6 +83,7 @@ impl RunOutput {
             vtk_entries: Vec::new(),
             contact_entries: Vec::new(),
             on_progress: Box::new(|_| {}),
+            stop: Default::default(),
         })
     }
 
@@ -300,6 +306,9 @@ impl RunOutput {
 impl Observer for RunOutput {
     fn progress(&mut self, p: &StageProgress) -> Result<(), String> {
         (self.on_progress)(p);
+        if self.stop.load(std::sync::atomic::Ordering::SeqCst) {
+            return Err(INTERRUPTED.into());
+        }
         Ok(())
     }
 

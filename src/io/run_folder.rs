@@ -121,7 +121,9 @@ pub fn run_prediction(
     histograms: &[HistogramRow],
     initial: &GradingState,
 ) -> anyhow::Result<Prediction> {
-    let curve = GradingCurve::new(initial.sieve_m.clone(), initial.percent_passing.clone())
+    // Tables of older runs may hold 100.00000000000001 % (rounding of the mass sums).
+    let passing = initial.percent_passing.iter().map(|p| p.clamp(0.0, 100.0)).collect();
+    let curve = GradingCurve::new(initial.sieve_m.clone(), passing)
         .map_err(|e| anyhow::anyhow!("initial grading: {e}"))?;
     Ok(predict(
         &recorded_states(histograms, stats),

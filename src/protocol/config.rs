@@ -274,6 +274,9 @@ pub struct SolverConfig {
     pub check_interval: usize,
     /// Give up on a stage after this many steps.
     pub max_steps_per_stage: usize,
+    /// Stop with a fault when two grains overlap by more than this fraction of the smaller
+    /// radius (contacts of fragments still being separated excepted).
+    pub max_overlap_ratio: f64,
     /// Verlet skin as a fraction of the smallest diameter.
     pub skin_fraction: f64,
     /// Gravity, m/s² (downwards).
@@ -297,6 +300,7 @@ impl Default for SolverConfig {
             servo_gain: 0.01,
             check_interval: 100,
             max_steps_per_stage: 400_000,
+            max_overlap_ratio: 0.5,
             skin_fraction: 0.1,
             gravity_m_s2: 9.81,
             seed: 1,
@@ -794,6 +798,13 @@ impl Config {
         }
         if v.check_interval == 0 {
             return Err(bad("solver.check_interval", 0, "an integer >= 1"));
+        }
+        if !(v.max_overlap_ratio > 0.0 && v.max_overlap_ratio <= 2.0) {
+            return Err(bad(
+                "solver.max_overlap_ratio",
+                v.max_overlap_ratio,
+                "a fraction of the smaller radius, 0 < value <= 2 (default 0.5)",
+            ));
         }
         if v.max_steps_per_stage < v.check_interval {
             return Err(bad(

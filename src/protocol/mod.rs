@@ -283,6 +283,7 @@ impl OedometerTest {
             check_interval: c.solver.check_interval,
             max_steps: c.solver.max_steps_per_stage,
             crush_interval: 0,
+            max_overlap_ratio: c.solver.max_overlap_ratio,
         };
         let scaling = (c.solver.density_scaling, c.solver.scaling_min_diameter_m);
         let (world, preparation) = match packing {

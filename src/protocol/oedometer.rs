@@ -173,9 +173,86 @@ pub enum StageError {
         /// Where, m.
         pos: [f64; 3],
     },
-    /// Stopped by the observer.
+    /// Two grains overlap by more than the allowed fraction of the smaller radius.
+    #[error(
+        "particles id {id_a} and id {id_b} overlap by {ratio:.3} of the smaller radius at step {step} (limit {limit}): the time step is probably too large for the stiffness, or the platen moves too fast"
+    )]
+    Overlap {
+        /// First particle id.
+        id_a: u64,
+        /// Second particle id.
+        id_b: u64,
+        /// Overlap over the smaller radius.
+        ratio: f64,
+        /// The limit.
+        limit: f64,
+        /// Step.
+        step: u64,
+    },
+    /// Kinetic energy far above everything the boundaries put in.
+    #[error(
+        "kinetic energy exploded at step {step}: {kinetic_j:.3e} J against {reference_j:.3e} J stored and worked in (fastest particle id {id}): the time step is probably too large"
+    )]
+    KineticBlowUp {
+        /// Step.
+        step: u64,
+        /// Kinetic energy, J.
+        kinetic_j: f64,
+        /// Elastic energy plus boundary work so far, J.
+        reference_j: f64,
+        /// Fastest particle.
+        id: u64,
+    },
+    /// Stopped by the observer (or a signal).
     #[error("stopped: {0}")]
     Stopped(String),
+}
+
+/// Kinetic energy above this many times the stored elastic energy plus the boundary work is a
+/// blow-up: a quasi-static test never comes near it.
+pub const KINETIC_BLOWUP_FACTOR: f64 = 10.0;
+
+/// Checks the contacts for an overlap beyond `limit` × the smaller radius (contacts whose
+/// reference overlap is still decaying after a replacement are left out, SCIENCE.md §5) and the
+/// kinetic energy for a blow-up.
+pub fn check_faults(w: &World, limit: f64) -> Result<(), StageError> {
+    let p = &w.particles;
+    let c = &w.contacts;
+    let mut worst: Option<(f64, usize)> = None;
+    for k in 0..c.len() {
+        if c.history[k].delta_ref > 0.0 {
+            continue;
+        }
+        let (a, b) = (c.i[k] as usize, c.j[k] as usize);
+        let gap = (p.pos[a] - p.pos[b]).length() - p.radius[a] - p.radius[b];
+        let ratio = -gap / p.radius[a].min(p.radius[b]);
+        if ratio > limit && worst.is_none_or(|(r, _)| ratio > r) {
+            worst = Some((ratio, k));
+        }
+    }
+    if let Some((ratio, k)) = worst {
+        return Err(StageError::Overlap {
+            id_a: p.id[c.i[k] as usize],
+            id_b: p.id[c.j[k] as usize],
+            ratio,
+            limit,
+            step: w.step,
+        });
+    }
+    let kinetic = w.kinetic_energy();
+    let reference = w.elastic_energy() + w.energy.boundary_work_j.abs();
+    if kinetic > KINETIC_BLOWUP_FACTOR * reference && kinetic > 0.0 {
+        let fastest = (0..p.len())
+            .max_by(|&x, &y| p.vel[x].length().total_cmp(&p.vel[y].length()))
+            .unwrap_or(0);
+        return Err(StageError::KineticBlowUp {
+            step: w.step,
+            kinetic_j: kinetic,
+            reference_j: reference,
+            id: p.id.get(fastest).copied().unwrap_or(0),
+        });
+    }
+    Ok(())
 }
 
 /// Equilibrium and speed settings of a stage run.
@@ -193,6 +270,8 @@ pub struct StageControl {
     pub max_steps: usize,
     /// Steps between crushing checks (0 = none).
     pub crush_interval: usize,
+    /// Largest overlap allowed, as a fraction of the smaller radius.
+    pub max_overlap_ratio: f64,
 }
 
 /// A crushing check: `(world, σ_v in Pa, at equilibrium) → grains replaced`.
@@ -243,6 +322,7 @@ pub fn run_stage(
         if steps.is_multiple_of(ctl.check_interval) {
             let state = measure(w, cell, solid_volume);
             check_inside(w, cell)?;
+            check_faults(w, ctl.max_overlap_ratio)?;
             progress(&StageProgress {
                 stage,
                 target_pa,

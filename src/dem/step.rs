@@ -1,11 +1,11 @@
 //! The simulation world and its time step, a visible pipeline of stages.
 
-use crate::dem::contact::law::ContactHistory;
+use crate::dem::contact::law::{ContactHistory, ContactLaw};
 use crate::dem::contact::{ContactSet, PairTotals};
 use crate::dem::integrator::{kick, kick_drift, local_damping};
 use crate::dem::materials::PairParameters;
 use crate::dem::particles::{ParticleHandle, ParticleSet};
-use crate::dem::walls::{Wall, wall_force};
+use crate::dem::walls::{Wall, wall_contact};
 use crate::math::{DVec3, Sym3};
 use rayon::prelude::*;
 use std::time::{Duration, Instant};
@@ -121,6 +121,90 @@ struct ChunkSums {
     bad: Option<usize>,
 }
 
+/// Read-only inputs of the gather stage.
+struct GatherContext<'a> {
+    p: &'a ParticleSet,
+    walls: &'a [Wall],
+    laws: &'a [Option<ContactLaw>; MAX_WALLS],
+    contacts: &'a ContactSet,
+    gravity: DVec3,
+    alpha: f64,
+    dt: f64,
+}
+
+impl GatherContext<'_> {
+    /// Net force and torque on the particles of chunk `c` (pairs, walls, gravity, local
+    /// damping), written to `force` and `torque`; wall contacts update `whist` and `wforce`
+    /// (`k * walls + w`, empty without walls) and `touching`. Returns the chunk's sums.
+    fn gather_chunk(
+        &self,
+        c: usize,
+        force: &mut [DVec3],
+        torque: &mut [DVec3],
+        touching: &mut [u8],
+        whist: &mut [ContactHistory],
+        wforce: &mut [DVec3],
+    ) -> ChunkSums {
+        let (p, nw) = (self.p, self.walls.len());
+        let mut s = ChunkSums::default();
+        for k in 0..force.len() {
+            let i = c * PARTICLE_CHUNK + k;
+            let (mut f, mut t) = self.contacts.gather(i);
+            let (x, r, v, om, mi) = (
+                p.pos[i],
+                p.radius[i],
+                p.vel[i],
+                p.omega[i],
+                p.inertial_mass[i],
+            );
+            let mut mask = touching[k];
+            for (wi, (w, law)) in self.walls.iter().zip(self.laws).enumerate() {
+                let bit = 1u8 << wi;
+                let (normal, dist) = w.normal_and_distance(x);
+                let overlap = r - dist;
+                if overlap <= 0.0 {
+                    // Apart: forget the contact, touching its memory only if it had one.
+                    if mask & bit != 0 {
+                        whist[k * nw + wi] = ContactHistory::default();
+                        wforce[k * nw + wi] = DVec3::ZERO;
+                        mask &= !bit;
+                    }
+                    continue;
+                }
+                mask |= bit;
+                let law = law.as_ref().expect("one law per wall");
+                let h = &mut whist[k * nw + wi];
+                let (cf, branch) = wall_contact(w, law, normal, overlap, r, v, om, mi, h, self.dt);
+                f += cf.force;
+                t += branch.cross(cf.force) + cf.rolling_torque;
+                wforce[k * nw + wi] = cf.force;
+                s.wall_force[wi] += cf.force;
+                s.wall_stiffness[wi] += cf.normal_stiffness;
+                s.wall_contacts[wi] += 1;
+                s.wall_moment += Sym3::sym_outer(x + branch, cf.force);
+                s.wall_elastic += cf.elastic_energy;
+                s.wall_friction += cf.friction_dissipation;
+                s.wall_viscous += cf.viscous_dissipation;
+                s.wall_stiffening += cf.stiffening_work;
+                s.wall_force_sum += cf.force.length();
+            }
+            touching[k] = mask;
+            let fg = self.gravity * p.mass[i];
+            f += fg;
+            s.gravity_power += fg.dot(v);
+            s.net_force_sum += f.length();
+            if !(f.is_finite() && x.is_finite()) && s.bad.is_none() {
+                s.bad = Some(i);
+            }
+            s.local_damping += local_damping(&mut f, v, self.alpha);
+            s.local_damping += local_damping(&mut t, om, self.alpha);
+            force[k] = f;
+            torque[k] = t;
+        }
+        s
+    }
+}
+
 /// Everything that evolves: particles, walls, contacts and the bookkeeping of the step.
 pub struct World {
     /// The spheres.
@@ -156,6 +240,9 @@ pub struct World {
     pub reference_force_fraction: f64,
     list_ids: Vec<ParticleHandle>,
     chunk_sums: Vec<ChunkSums>,
+    /// Per particle, bit `w` set when its `wall_history`/`wall_force` entries for wall `w` may
+    /// be non-zero: particles away from every wall then cost no memory traffic for them.
+    wall_touching: Vec<u8>,
 }
 
 impl World {
@@ -187,6 +274,7 @@ impl World {
             reference_force_fraction: 0.0,
             list_ids: Vec::new(),
             chunk_sums: Vec::new(),
+            wall_touching: vec![u8::MAX; n],
         };
         w.update_neighbours();
         w.compute_pair_forces(0.0);
@@ -257,77 +345,41 @@ impl World {
         let nw = self.walls.len();
         self.chunk_sums
             .resize(n.div_ceil(PARTICLE_CHUNK), ChunkSums::default());
-        let (p, walls, contacts) = (&self.particles, &self.walls, &self.contacts);
-        let (g, alpha) = (self.solver.gravity, self.solver.local_damping);
-        let wchunk = PARTICLE_CHUNK * nw.max(1);
-        let mut whist_chunks: Vec<&mut [ContactHistory]> = if nw > 0 {
-            self.wall_history.chunks_mut(wchunk).collect()
-        } else {
-            Vec::new()
+        // A particle whose mask is unknown may touch any wall.
+        self.wall_touching.resize(n, u8::MAX);
+        let mut laws = [None; MAX_WALLS];
+        for (l, w) in laws.iter_mut().zip(&self.walls) {
+            *l = Some(ContactLaw::new(&w.params));
+        }
+        let ctx = GatherContext {
+            p: &self.particles,
+            walls: &self.walls,
+            laws: &laws,
+            contacts: &self.contacts,
+            gravity: self.solver.gravity,
+            alpha: self.solver.local_damping,
+            dt,
         };
-        let mut wforce_chunks: Vec<&mut [DVec3]> = if nw > 0 {
-            self.wall_force.chunks_mut(wchunk).collect()
-        } else {
-            Vec::new()
-        };
-        whist_chunks.resize_with(self.chunk_sums.len(), || &mut []);
-        wforce_chunks.resize_with(self.chunk_sums.len(), || &mut []);
-        self.force
+        let per_particle = self
+            .force
             .par_chunks_mut(PARTICLE_CHUNK)
             .zip(self.torque.par_chunks_mut(PARTICLE_CHUNK))
-            .zip(
-                whist_chunks
-                    .into_par_iter()
-                    .zip(wforce_chunks.into_par_iter()),
-            )
+            .zip(self.wall_touching.par_chunks_mut(PARTICLE_CHUNK))
             .zip(self.chunk_sums.par_iter_mut())
-            .enumerate()
-            .for_each(|(c, (((force, torque), (whist, wforce)), sums))| {
-                let mut s = ChunkSums::default();
-                for k in 0..force.len() {
-                    let i = c * PARTICLE_CHUNK + k;
-                    let (mut f, mut t) = contacts.gather(i);
-                    let (x, r, v, om, mi) = (
-                        p.pos[i],
-                        p.radius[i],
-                        p.vel[i],
-                        p.omega[i],
-                        p.inertial_mass[i],
-                    );
-                    for (wi, w) in walls.iter().enumerate() {
-                        let h = &mut whist[k * nw + wi];
-                        match wall_force(w, x, r, v, om, mi, h, dt) {
-                            Some((cf, branch)) => {
-                                f += cf.force;
-                                t += branch.cross(cf.force) + cf.rolling_torque;
-                                wforce[k * nw + wi] = cf.force;
-                                s.wall_force[wi] += cf.force;
-                                s.wall_stiffness[wi] += cf.normal_stiffness;
-                                s.wall_contacts[wi] += 1;
-                                s.wall_moment += Sym3::sym_outer(x + branch, cf.force);
-                                s.wall_elastic += cf.elastic_energy;
-                                s.wall_friction += cf.friction_dissipation;
-                                s.wall_viscous += cf.viscous_dissipation;
-                                s.wall_stiffening += cf.stiffening_work;
-                                s.wall_force_sum += cf.force.length();
-                            }
-                            None => wforce[k * nw + wi] = DVec3::ZERO,
-                        }
-                    }
-                    let fg = g * p.mass[i];
-                    f += fg;
-                    s.gravity_power += fg.dot(v);
-                    s.net_force_sum += f.length();
-                    if !(f.is_finite() && x.is_finite()) && s.bad.is_none() {
-                        s.bad = Some(i);
-                    }
-                    s.local_damping += local_damping(&mut f, v, alpha);
-                    s.local_damping += local_damping(&mut t, om, alpha);
-                    force[k] = f;
-                    torque[k] = t;
-                }
-                *sums = s;
+            .enumerate();
+        if nw == 0 {
+            per_particle.for_each(|(c, (((f, t), m), s))| {
+                *s = ctx.gather_chunk(c, f, t, m, &mut [], &mut []);
             });
+        } else {
+            let wchunk = PARTICLE_CHUNK * nw;
+            per_particle
+                .zip(self.wall_history.par_chunks_mut(wchunk))
+                .zip(self.wall_force.par_chunks_mut(wchunk))
+                .for_each(|(((c, (((f, t), m), s)), wh), wf)| {
+                    *s = ctx.gather_chunk(c, f, t, m, wh, wf);
+                });
+        }
         let mut tot = ChunkSums::default();
         for s in &self.chunk_sums {
             for w in 0..MAX_WALLS {
@@ -409,8 +461,10 @@ impl World {
         let mut wh = Vec::with_capacity(self.wall_history.len());
         let mut wf = Vec::with_capacity(self.wall_force.len());
         let (mut f, mut t) = (Vec::new(), Vec::new());
+        let mut touching = Vec::with_capacity(self.wall_touching.len());
         for (i, &k) in keep.iter().enumerate() {
             if k {
+                touching.push(self.wall_touching.get(i).copied().unwrap_or(u8::MAX));
                 wh.extend_from_slice(&self.wall_history[i * nw..(i + 1) * nw]);
                 wf.extend_from_slice(&self.wall_force[i * nw..(i + 1) * nw]);
                 f.push(self.force[i]);
@@ -433,12 +487,14 @@ impl World {
             wf.extend(std::iter::repeat_n(DVec3::ZERO, nw));
             f.push(DVec3::ZERO);
             t.push(DVec3::ZERO);
+            touching.push(0);
         }
         p.next_id = p.next_id.max(added.next_id);
         self.wall_history = wh;
         self.wall_force = wf;
         self.force = f;
         self.torque = t;
+        self.wall_touching = touching;
         // Force a rebuild: indices changed.
         self.contacts.invalidate();
         self.update_neighbours();

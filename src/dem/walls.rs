@@ -2,7 +2,7 @@
 //! (the oedometer ring). A sphere–wall contact uses the same force law as a sphere pair, with
 //! `R* = r`, `m* = m` and the wall's material; the ring is treated as locally flat.
 
-use crate::dem::contact::law::{ContactForce, ContactHistory, ContactKinematics, contact_force};
+use crate::dem::contact::law::{ContactForce, ContactHistory, ContactKinematics, ContactLaw};
 use crate::dem::materials::PairParameters;
 use crate::math::DVec3;
 
@@ -105,6 +105,27 @@ pub fn wall_force(
         *h = ContactHistory::default();
         return None;
     }
+    let law = ContactLaw::new(&w.params);
+    Some(wall_contact(w, &law, n, overlap, r, v, omega, m, h, dt))
+}
+
+/// The force of a contact with wall `w` that overlaps the sphere by `overlap` (> 0, m) along the
+/// wall normal `n` at the sphere, with `law` built from `w.params` (once per step, not per
+/// contact). Arguments and result as in [`wall_force`].
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub fn wall_contact(
+    w: &Wall,
+    law: &ContactLaw,
+    n: DVec3,
+    overlap: f64,
+    r: f64,
+    v: DVec3,
+    omega: DVec3,
+    m: f64,
+    h: &mut ContactHistory,
+    dt: f64,
+) -> (ContactForce, DVec3) {
     let branch = -n * (r - 0.5 * overlap);
     let kin = ContactKinematics {
         normal: n,
@@ -115,5 +136,5 @@ pub fn wall_force(
         m_eff: m,
         reference_force_cap: 0.0,
     };
-    Some((contact_force(&w.params, &kin, h, dt), branch))
+    (law.force(&kin, h, dt), branch)
 }

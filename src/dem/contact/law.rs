@@ -107,134 +107,195 @@ pub fn contact_force(
     h: &mut ContactHistory,
     dt: f64,
 ) -> ContactForce {
-    let n = k.normal;
-    // A decaying reference overlap releases the elastic energy `U(δ − δ_ref,new) − U(δ − δ_ref,old)`.
-    let mut reference_work = 0.0;
-    if h.delta_ref > 0.0 {
-        let mut new_ref = (h.delta_ref - h.delta_ref_step).max(0.0);
-        // The decay waits while it would push harder than the cap: fragments held by their
-        // neighbours then press on them no harder than their parent was pressed, instead of
-        // building a huge, stiff overlap that no global time step integrates stably.
-        if h.capped && k.reference_force_cap > 0.0 {
-            new_ref = new_ref
-                .max(k.overlap - overlap_at_force(p, k.r_eff, k.reference_force_cap))
-                .min(h.delta_ref);
-        }
-        reference_work = normal_energy(p, k.r_eff, k.overlap - new_ref)
-            - normal_energy(p, k.r_eff, k.overlap - h.delta_ref);
-        h.delta_ref = new_ref;
-        if new_ref == 0.0 {
-            h.delta_ref_step = 0.0;
-            h.capped = false;
+    ContactLaw::new(p).force(k, h, dt)
+}
+
+/// [`contact_force`] with the constants of one [`PairParameters`] worked out once, for the
+/// stages that evaluate thousands of contacts of the same kind per step.
+#[derive(Clone, Copy, Debug)]
+pub struct ContactLaw {
+    /// The parameters the constants come from.
+    pub params: PairParameters,
+    /// `−c β` with `c = 2√(5/6)` (Hertz) or 2 (linear): `γ_n = damping · √(S_n m*)`.
+    damping: f64,
+    /// `√(S_t/S_n)`, constant for both models: `γ_t = γ_n · √(S_t/S_n)`, which saves a root.
+    tangential_damping_ratio: f64,
+}
+
+impl ContactLaw {
+    /// Works out the constants of `p`.
+    pub fn new(p: &PairParameters) -> Self {
+        let (c, ratio) = match p.model {
+            ContactModel::HertzMindlin => (2.0 * (5.0f64 / 6.0).sqrt(), 4.0 * p.g_star / p.e_star),
+            ContactModel::Linear { kn, ks } => (2.0, if kn > 0.0 { ks / kn } else { 0.0 }),
+        };
+        ContactLaw {
+            params: *p,
+            damping: -c * p.beta,
+            tangential_damping_ratio: ratio.sqrt(),
         }
     }
-    let delta = k.overlap - h.delta_ref;
-    if delta <= 0.0 {
-        // Touching but inside the reference overlap (or not touching): no force, forget the spring.
-        h.shear = DVec3::ZERO;
-        h.rolling = DVec3::ZERO;
-        h.tangential_stiffness = 0.0;
-        return ContactForce {
+
+    /// The force law of [`contact_force`]; advances `h` by `dt` (s).
+    #[inline(always)]
+    pub fn force(&self, k: &ContactKinematics, h: &mut ContactHistory, dt: f64) -> ContactForce {
+        let p = &self.params;
+        let n = k.normal;
+        let reference_work = if h.delta_ref > 0.0 {
+            decay_reference_overlap(p, k, h)
+        } else {
+            0.0
+        };
+        let delta = k.overlap - h.delta_ref;
+        if delta <= 0.0 {
+            // Touching but inside the reference overlap (or not touching): no force, forget the spring.
+            h.shear = DVec3::ZERO;
+            h.rolling = DVec3::ZERO;
+            h.tangential_stiffness = 0.0;
+            return ContactForce {
+                reference_work,
+                ..Default::default()
+            };
+        }
+        let (fn_el, sn, st, e_n) = match p.model {
+            ContactModel::HertzMindlin => {
+                let a = (k.r_eff * delta).sqrt();
+                let sn = 2.0 * p.e_star * a;
+                let fn_el = (2.0 / 3.0) * sn * delta;
+                (fn_el, sn, 8.0 * p.g_star * a, 0.4 * fn_el * delta)
+            }
+            ContactModel::Linear { kn, ks } => (kn * delta, kn, ks, 0.5 * kn * delta * delta),
+        };
+        let gamma_n = self.damping * (sn * k.m_eff).sqrt();
+        let gamma_t = gamma_n * self.tangential_damping_ratio;
+
+        let vn = k.rel_vel.dot(n);
+        let fn_total = (fn_el - gamma_n * vn).max(0.0);
+        let mut visc = -(fn_total - fn_el) * vn * dt;
+        let mut fric = 0.0;
+
+        // Tangential spring: keep it in the contact plane, same magnitude, then add this step's slip.
+        let vt = k.rel_vel - n * vn;
+        let old = h.shear;
+        let mut s = old - n * old.dot(n);
+        let (l_old2, l_new2) = (old.length_squared(), s.length_squared());
+        if l_new2 > 0.0 {
+            s *= (l_old2 / l_new2).sqrt();
+        }
+        let s_rot = s;
+        let s_rot2 = s_rot.length_squared();
+        let stiffening = 0.5 * (st - h.tangential_stiffness) * s_rot2;
+        h.tangential_stiffness = st;
+        s += vt * dt;
+        // Coulomb on the whole trial force (spring and dashpot), as LIGGGHTS does.
+        let ft_trial = -st * s - gamma_t * vt;
+        let ft_max = p.friction * fn_total;
+        let trial2 = ft_trial.length_squared();
+        let ft = if trial2 > ft_max * ft_max {
+            let trial_len = trial2.sqrt();
+            let ft = if trial_len > 0.0 {
+                ft_trial * (ft_max / trial_len)
+            } else {
+                DVec3::ZERO
+            };
+            // The spring keeps what the capped force leaves after the dashpot.
+            s = if st > 0.0 {
+                -(ft + gamma_t * vt) / st
+            } else {
+                DVec3::ZERO
+            };
+            // Energy: work of the contact on the slip minus the change of the stored spring energy.
+            fric += -ft.dot(vt) * dt - 0.5 * st * (s.length_squared() - s_rot2);
+            ft
+        } else {
+            visc += gamma_t * vt.length_squared() * dt;
+            ft_trial
+        };
+        h.shear = s;
+        let mut e_el = e_n + 0.5 * st * s.length_squared();
+
+        let mut rolling_torque = DVec3::ZERO;
+        if p.rolling_friction > 0.0 {
+            let (m, f, e) = rolling_resistance(p, k, h, sn, fn_total, dt);
+            rolling_torque = m;
+            fric += f;
+            e_el += e;
+        }
+
+        ContactForce {
+            force: n * fn_total + ft,
+            rolling_torque,
+            normal_force: fn_total,
+            tangential_force: ft.length(),
+            normal_stiffness: sn,
+            elastic_energy: e_el,
+            friction_dissipation: fric,
+            viscous_dissipation: visc,
+            stiffening_work: stiffening,
             reference_work,
-            ..Default::default()
-        };
-    }
-    let (fn_el, sn, st, e_n, damp_factor) = match p.model {
-        ContactModel::HertzMindlin => {
-            let a = (k.r_eff * delta).sqrt();
-            let sn = 2.0 * p.e_star * a;
-            let fn_el = (2.0 / 3.0) * sn * delta;
-            (
-                fn_el,
-                sn,
-                8.0 * p.g_star * a,
-                0.4 * fn_el * delta,
-                2.0 * (5.0f64 / 6.0).sqrt(),
-            )
         }
-        ContactModel::Linear { kn, ks } => (kn * delta, kn, ks, 0.5 * kn * delta * delta, 2.0),
-    };
-    let gamma_n = -damp_factor * p.beta * (sn * k.m_eff).sqrt();
-    let gamma_t = -damp_factor * p.beta * (st * k.m_eff).sqrt();
+    }
+}
 
-    let vn = k.rel_vel.dot(n);
-    let fn_total = (fn_el - gamma_n * vn).max(0.0);
-    let mut visc = -(fn_total - fn_el) * vn * dt;
-    let mut fric = 0.0;
+/// Decays the reference overlap of `h` by one step; returns the elastic energy released, J:
+/// `U(δ − δ_ref,new) − U(δ − δ_ref,old)`. Rare (fragments only), so kept out of line.
+#[inline(never)]
+fn decay_reference_overlap(
+    p: &PairParameters,
+    k: &ContactKinematics,
+    h: &mut ContactHistory,
+) -> f64 {
+    let mut new_ref = (h.delta_ref - h.delta_ref_step).max(0.0);
+    // The decay waits while it would push harder than the cap: fragments held by their
+    // neighbours then press on them no harder than their parent was pressed, instead of
+    // building a huge, stiff overlap that no global time step integrates stably.
+    if h.capped && k.reference_force_cap > 0.0 {
+        new_ref = new_ref
+            .max(k.overlap - overlap_at_force(p, k.r_eff, k.reference_force_cap))
+            .min(h.delta_ref);
+    }
+    let work = normal_energy(p, k.r_eff, k.overlap - new_ref)
+        - normal_energy(p, k.r_eff, k.overlap - h.delta_ref);
+    h.delta_ref = new_ref;
+    if new_ref == 0.0 {
+        h.delta_ref_step = 0.0;
+        h.capped = false;
+    }
+    work
+}
 
-    // Tangential spring: keep it in the contact plane, same magnitude, then add this step's slip.
-    let vt = k.rel_vel - n * vn;
-    let old = h.shear;
-    let mut s = old - n * old.dot(n);
-    let (l_old, l_new) = (old.length(), s.length());
+/// Rolling resistance (Ai et al. 2011, model C without its dashpot): advances the spring torque
+/// in `h` and returns it (N m, on body 1), the energy it dissipated and the energy it stores, J.
+/// Out of line: off in
+/// the benchmark and most runs.
+#[inline(never)]
+fn rolling_resistance(
+    p: &PairParameters,
+    k: &ContactKinematics,
+    h: &mut ContactHistory,
+    sn: f64,
+    fn_total: f64,
+    dt: f64,
+) -> (DVec3, f64, f64) {
+    let n = k.normal;
+    let kr = 2.25 * sn * p.rolling_friction.powi(2) * k.r_eff * k.r_eff;
+    let om = k.rel_omega - n * k.rel_omega.dot(n);
+    let old = h.rolling;
+    let mut m = old - n * old.dot(n);
+    let (l_old, l_new) = (old.length(), m.length());
     if l_new > 0.0 {
-        s *= l_old / l_new;
+        m *= l_old / l_new;
     }
-    let s_rot = s;
-    let stiffening = 0.5 * (st - h.tangential_stiffness) * s_rot.length_squared();
-    h.tangential_stiffness = st;
-    s += vt * dt;
-    // Coulomb on the whole trial force (spring and dashpot), as LIGGGHTS does.
-    let ft_trial = -st * s - gamma_t * vt;
-    let ft_max = p.friction * fn_total;
-    let trial_len = ft_trial.length();
-    let ft = if trial_len > ft_max {
-        let ft = if trial_len > 0.0 {
-            ft_trial * (ft_max / trial_len)
-        } else {
-            DVec3::ZERO
-        };
-        // The spring keeps what the capped force leaves after the dashpot.
-        s = if st > 0.0 {
-            -(ft + gamma_t * vt) / st
-        } else {
-            DVec3::ZERO
-        };
-        // Energy: work of the contact on the slip minus the change of the stored spring energy.
-        fric += -ft.dot(vt) * dt - 0.5 * st * (s.length_squared() - s_rot.length_squared());
-        ft
-    } else {
-        visc += gamma_t * vt.length_squared() * dt;
-        ft_trial
-    };
-    h.shear = s;
-    let mut e_el = e_n + 0.5 * st * s.length_squared();
-
-    // Rolling resistance (Ai et al. 2011, model C without its dashpot).
-    let mut rolling_torque = DVec3::ZERO;
-    if p.rolling_friction > 0.0 {
-        let kr = 2.25 * sn * p.rolling_friction.powi(2) * k.r_eff * k.r_eff;
-        let om = k.rel_omega - n * k.rel_omega.dot(n);
-        let old = h.rolling;
-        let mut m = old - n * old.dot(n);
-        let (l_old, l_new) = (old.length(), m.length());
-        if l_new > 0.0 {
-            m *= l_old / l_new;
-        }
-        m -= kr * om * dt;
-        let m_max = p.rolling_friction * k.r_eff * fn_total;
-        let m_len = m.length();
-        if m_len > m_max {
-            fric += m_max * (m_len - m_max) / kr;
-            m *= if m_len > 0.0 { m_max / m_len } else { 0.0 };
-        }
-        h.rolling = m;
-        rolling_torque = m;
-        e_el += 0.5 * m.length_squared() / kr;
+    m -= kr * om * dt;
+    let m_max = p.rolling_friction * k.r_eff * fn_total;
+    let m_len = m.length();
+    let mut fric = 0.0;
+    if m_len > m_max {
+        fric = m_max * (m_len - m_max) / kr;
+        m *= if m_len > 0.0 { m_max / m_len } else { 0.0 };
     }
-
-    ContactForce {
-        force: n * fn_total + ft,
-        rolling_torque,
-        normal_force: fn_total,
-        tangential_force: ft.length(),
-        normal_stiffness: sn,
-        elastic_energy: e_el,
-        friction_dissipation: fric,
-        viscous_dissipation: visc,
-        stiffening_work: stiffening,
-        reference_work,
-    }
+    h.rolling = m;
+    (m, fric, 0.5 * m.length_squared() / kr)
 }
 
 #[cfg(test)]

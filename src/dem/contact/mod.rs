@@ -8,7 +8,7 @@ pub mod law;
 use crate::dem::materials::{PairParameters, effective_mass, effective_radius};
 use crate::dem::particles::{ParticleHandle, ParticleSet};
 use crate::math::DVec3;
-use law::{ContactForce, ContactHistory, ContactKinematics, contact_force};
+use law::{ContactForce, ContactHistory, ContactKinematics, ContactLaw};
 use rayon::prelude::*;
 
 /// Pairs per parallel work unit of the force stage; fixed so sums never depend on threads.
@@ -56,15 +56,14 @@ pub struct ContactSet {
     pub history: Vec<ContactHistory>,
     /// Force on particle `i` from `j` in the last step, N.
     pub force: Vec<DVec3>,
-    /// Torque on `i`, N m.
-    pub torque_i: Vec<DVec3>,
-    /// Torque on `j`, N m.
-    pub torque_j: Vec<DVec3>,
+    /// Torques of each pair, N m: on `i` at `2p`, on `j` at `2p + 1` (side by side, so the
+    /// gather indexes them without a branch).
+    pub torque: Vec<DVec3>,
     /// Normal force magnitude in the last step, N (0 when not touching).
     pub normal_force: Vec<f64>,
     /// Per particle: start of its entries in `adjacency` (CSR, length N+1).
     pub adjacency_start: Vec<u32>,
-    /// Pair indices per particle in pair order; the top bit set means the particle is `j`.
+    /// Per particle, `2 × pair + side` of its pairs in pair order, `side` 1 where it is `j`.
     pub adjacency: Vec<u32>,
     /// Positions at the last rebuild, m.
     pub reference_pos: Vec<DVec3>,
@@ -81,8 +80,6 @@ pub struct ContactSet {
     pub growth_allowance: f64,
     totals: Vec<PairTotals>,
 }
-
-const J_BIT: u32 = 1 << 31;
 
 impl ContactSet {
     /// An empty list with the given skin (m).
@@ -141,8 +138,7 @@ impl ContactSet {
         self.j = pairs.iter().map(|p| p.1).collect();
         let np = pairs.len();
         self.force = vec![DVec3::ZERO; np];
-        self.torque_i = vec![DVec3::ZERO; np];
-        self.torque_j = vec![DVec3::ZERO; np];
+        self.torque = vec![DVec3::ZERO; 2 * np];
         self.normal_force = vec![0.0; np];
 
         let n = particles.len();
@@ -155,11 +151,12 @@ impl ContactSet {
             start[k + 1] += start[k];
         }
         let mut fill = start.clone();
+        assert!(np < 1 << 31, "too many pairs for the adjacency encoding");
         let mut adj = vec![0u32; 2 * np];
         for (p, (&a, &b)) in self.i.iter().zip(&self.j).enumerate() {
-            adj[fill[a as usize] as usize] = p as u32;
+            adj[fill[a as usize] as usize] = 2 * p as u32;
             fill[a as usize] += 1;
-            adj[fill[b as usize] as usize] = p as u32 | J_BIT;
+            adj[fill[b as usize] as usize] = 2 * p as u32 + 1;
             fill[b as usize] += 1;
         }
         self.adjacency_start = start;
@@ -195,24 +192,47 @@ impl ContactSet {
         reference_force_cap: f64,
     ) -> PairTotals {
         let (pi, pj) = (&self.i, &self.j);
+        let law = ContactLaw::new(params);
         self.history
             .par_chunks_mut(PAIR_CHUNK)
             .zip(self.force.par_chunks_mut(PAIR_CHUNK))
-            .zip(self.torque_i.par_chunks_mut(PAIR_CHUNK))
-            .zip(self.torque_j.par_chunks_mut(PAIR_CHUNK))
+            .zip(self.torque.par_chunks_mut(2 * PAIR_CHUNK))
             .zip(self.normal_force.par_chunks_mut(PAIR_CHUNK))
             .zip(self.totals.par_iter_mut())
             .enumerate()
-            .for_each(|(c, (((((hist, force), ti), tj), fnm), tot))| {
+            .for_each(|(c, ((((hist, force), torque), fnm), tot))| {
                 let base = c * PAIR_CHUNK;
-                let mut t = PairTotals::default();
+                let pair = |k: usize| (pi[base + k] as usize, pj[base + k] as usize);
+                // Sort the chunk into overlapping and apart pairs first (branch-free), so the
+                // force law below runs without a mispredicted branch per pair.
+                let (mut close, mut apart) = ([0u16; PAIR_CHUNK], [0u16; PAIR_CHUNK]);
+                let (mut n_close, mut n_apart) = (0, 0);
                 for k in 0..hist.len() {
-                    let (a, b) = (pi[base + k] as usize, pj[base + k] as usize);
-                    let (f, ca, cb) =
-                        pair_force(p, a, b, params, &mut hist[k], dt, reference_force_cap);
+                    let (a, b) = pair(k);
+                    let reach = p.radius[a] + p.radius[b];
+                    let near = (p.pos[a] - p.pos[b]).length_squared() < reach * reach;
+                    close[n_close] = k as u16;
+                    apart[n_apart] = k as u16;
+                    n_close += near as usize;
+                    n_apart += !near as usize;
+                }
+                let mut t = PairTotals::default();
+                for &k in &close[..n_close] {
+                    let k = k as usize;
+                    let (a, b) = pair(k);
+                    let Some((f, ca, cb)) =
+                        pair_force(p, a, b, &law, &mut hist[k], dt, reference_force_cap)
+                    else {
+                        hist[k] = ContactHistory::default();
+                        force[k] = DVec3::ZERO;
+                        torque[2 * k] = DVec3::ZERO;
+                        torque[2 * k + 1] = DVec3::ZERO;
+                        fnm[k] = 0.0;
+                        continue;
+                    };
                     force[k] = f.force;
-                    ti[k] = ca.cross(f.force) + f.rolling_torque;
-                    tj[k] = cb.cross(-f.force) - f.rolling_torque;
+                    torque[2 * k] = ca.cross(f.force) + f.rolling_torque;
+                    torque[2 * k + 1] = cb.cross(-f.force) - f.rolling_torque;
                     fnm[k] = f.normal_force;
                     t.reference_j += f.reference_work;
                     if f.normal_force > 0.0 || f.force != DVec3::ZERO {
@@ -224,6 +244,15 @@ impl ContactSet {
                         t.stiffening_j += f.stiffening_work;
                         t.force_sum_n += f.force.length();
                     }
+                }
+                // Apart: no force, and the contact forgets its history.
+                for &k in &apart[..n_apart] {
+                    let k = k as usize;
+                    hist[k] = ContactHistory::default();
+                    force[k] = DVec3::ZERO;
+                    torque[2 * k] = DVec3::ZERO;
+                    torque[2 * k + 1] = DVec3::ZERO;
+                    fnm[k] = 0.0;
                 }
                 *tot = t;
             });
@@ -242,14 +271,11 @@ impl ContactSet {
         let mut f = DVec3::ZERO;
         let mut t = DVec3::ZERO;
         for &e in &self.adjacency[a..b] {
-            let p = (e & !J_BIT) as usize;
-            if e & J_BIT == 0 {
-                f += self.force[p];
-                t += self.torque_i[p];
-            } else {
-                f -= self.force[p];
-                t += self.torque_j[p];
-            }
+            // The force acts on `i` and its opposite on `j`: × ±1 is exact, so this is the
+            // same sum as a branch on the side, without the mispredictions.
+            let sign = 1.0 - 2.0 * (e & 1) as f64;
+            f += self.force[(e >> 1) as usize] * sign;
+            t += self.torque[e as usize];
         }
         (f, t)
     }
@@ -262,7 +288,7 @@ impl ContactSet {
         );
         self.adjacency[a..b]
             .iter()
-            .map(|&e| ((e & !J_BIT) as usize, e & J_BIT != 0))
+            .map(|&e| ((e >> 1) as usize, e & 1 != 0))
     }
 }
 
@@ -282,31 +308,48 @@ pub fn pair_geometry(xa: DVec3, ra: f64, xb: DVec3, rb: f64) -> (DVec3, f64, DVe
     )
 }
 
-/// Force law for pair (a, b): returns the force result and the two branch vectors.
-#[inline]
+/// Force law for pair (a, b): the force result and the two branch vectors (m), or `None` when
+/// the spheres do not overlap. Tests the squared distance first: a third of the candidate
+/// pairs are apart and then cost no root.
+#[inline(always)]
 fn pair_force(
     p: &ParticleSet,
     a: usize,
     b: usize,
-    params: &PairParameters,
+    law: &ContactLaw,
     h: &mut ContactHistory,
     dt: f64,
     reference_force_cap: f64,
-) -> (ContactForce, DVec3, DVec3) {
-    let (n, overlap, ca, cb) = pair_geometry(p.pos[a], p.radius[a], p.pos[b], p.radius[b]);
-    if overlap <= 0.0 {
-        *h = ContactHistory::default();
-        return (ContactForce::default(), ca, cb);
+) -> Option<(ContactForce, DVec3, DVec3)> {
+    let (ra, rb) = (p.radius[a], p.radius[b]);
+    let d = p.pos[a] - p.pos[b];
+    let reach = ra + rb;
+    let d2 = d.length_squared();
+    if d2 >= reach * reach {
+        return None;
     }
-    let rel_vel = (p.vel[a] + p.omega[a].cross(ca)) - (p.vel[b] + p.omega[b].cross(cb));
+    let dist = d2.sqrt();
+    let overlap = reach - dist;
+    if overlap <= 0.0 {
+        return None;
+    }
+    let n = if dist > 0.0 {
+        d * (1.0 / dist)
+    } else {
+        DVec3::Z
+    };
+    let ca = -n * (ra - 0.5 * overlap);
+    let cb = n * (rb - 0.5 * overlap);
+    let (oa, ob) = (p.omega[a], p.omega[b]);
+    let rel_vel = (p.vel[a] + oa.cross(ca)) - (p.vel[b] + ob.cross(cb));
     let kin = ContactKinematics {
         normal: n,
         overlap,
         rel_vel,
-        rel_omega: p.omega[a] - p.omega[b],
-        r_eff: effective_radius(p.radius[a], p.radius[b]),
+        rel_omega: oa - ob,
+        r_eff: effective_radius(ra, rb),
         m_eff: effective_mass(p.inertial_mass[a], p.inertial_mass[b]),
         reference_force_cap,
     };
-    (contact_force(params, &kin, h, dt), ca, cb)
+    Some((law.force(&kin, h, dt), ca, cb))
 }

@@ -18,7 +18,7 @@ pub struct BreakageSettings {
 }
 
 /// The grading of one recorded state.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GradingState {
     /// Stage.
     pub stage: usize,

@@ -15,7 +15,7 @@ pub fn quantile(sorted: &[f64], q: f64) -> f64 {
 }
 
 /// A fitted distribution of positive values.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Fit {
     /// Gamma with shape and scale (method of moments).
     Gamma {

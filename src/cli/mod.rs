@@ -36,6 +36,20 @@ enum Command {
         /// Replace the run already in `--out` (its files only).
         #[arg(long)]
         overwrite: bool,
+        /// Stop (as Ctrl-C would, with a checkpoint) at the first check at or after this step.
+        #[arg(long, hide = true)]
+        stop_at_step: Option<u64>,
+    },
+    /// Continue a stopped run from its last checkpoint (bit-identical to an unbroken run).
+    Resume {
+        /// Run folder.
+        dir: PathBuf,
+        /// Worker threads (results do not depend on it; default: the run's own setting).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Stop again (with a checkpoint) at the first check at or after this step.
+        #[arg(long, hide = true)]
+        stop_at_step: Option<u64>,
     },
     /// Print the default config with a comment on every key.
     Example,
@@ -194,7 +208,13 @@ pub fn main() -> i32 {
             threads,
             seed,
             overwrite,
-        } => run::run(config, out, packing, threads, seed, overwrite),
+            stop_at_step,
+        } => run::run(config, out, packing, threads, seed, overwrite, stop_at_step),
+        Command::Resume {
+            dir,
+            threads,
+            stop_at_step,
+        } => run::resume(&dir, threads, stop_at_step),
         Command::Example => {
             print!("{}", crate::protocol::config::EXAMPLE_CONFIG);
             Ok(())

@@ -1,11 +1,12 @@
 //! The `run`, `check` and `bench` subcommands.
 
 use super::{Failure, init_threads};
+use crate::io::checkpoint;
 use crate::io::output::RunOutput;
 use crate::io::{packing, read_config, resolve_grading};
 use crate::protocol::config::Config;
-use crate::protocol::oedometer::StageProgress;
-use crate::protocol::{OedometerTest, bench, estimate};
+use crate::protocol::oedometer::{StageError, StageProgress};
+use crate::protocol::{Cursor, OedometerTest, STOPPED, bench, estimate};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -137,7 +138,31 @@ fn stop_flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
     .clone()
 }
 
+/// The progress bar of a run with `stages` stages.
+fn stage_bar(stages: usize) -> ProgressBar {
+    let bar = ProgressBar::new(stages as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] stage {pos}/{len} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+/// Without a terminal (logs, CI) the bar is hidden and a line is printed every few checks.
+fn plain_output() -> bool {
+    !std::io::IsTerminal::is_terminal(&std::io::stderr())
+}
+
+/// Checkpoint and stop settings of a run's writer.
+fn configure(output: &mut RunOutput, cfg: &Config, stop_at_step: Option<u64>) {
+    output.stop = stop_flag();
+    output.checkpoint_every = (cfg.output.checkpoint_minutes > 0.0)
+        .then(|| std::time::Duration::from_secs_f64(60.0 * cfg.output.checkpoint_minutes));
+    output.stop_at_step = stop_at_step;
+}
+
 /// `grainbreak run`.
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     config: Option<PathBuf>,
     out: Option<PathBuf>,
@@ -145,6 +170,7 @@ pub fn run(
     threads: Option<usize>,
     seed: Option<u64>,
     overwrite: bool,
+    stop_at_step: Option<u64>,
 ) -> Result<(), Failure> {
     let mut cfg = load_config(config.as_deref())?;
     if let Some(t) = threads {
@@ -163,35 +189,84 @@ pub fn run(
     let dir = out.unwrap_or_else(default_out_dir);
     prepare_out_dir(&dir, overwrite)?;
     let mut output = RunOutput::create(&dir, cfg.output.vtk).map_err(Failure::run)?;
-    output.stop = stop_flag();
+    configure(&mut output, &cfg, stop_at_step);
     crate::io::atomic::write_bytes_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())
         .map_err(Failure::run)?;
 
-    let bar = ProgressBar::new(cfg.loading.stage_targets().len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] stage {pos}/{len} {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = stage_bar(cfg.loading.stage_targets().len());
     let started = Instant::now();
-    // Without a terminal (logs, CI) the bar is hidden: print a line every few checks instead.
-    let plain = !std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let mut seat = progress_reporter(bar.clone(), plain);
+    let mut seat = progress_reporter(bar.clone(), plain_output());
     let mut seat = move |p: &StageProgress| {
         seat(p);
         Ok(())
     };
-    let mut test = OedometerTest::prepare(&cfg, &grading, pack, &mut seat).map_err(Failure::run)?;
+    let test = OedometerTest::prepare(&cfg, &grading, pack, &mut seat).map_err(Failure::run)?;
     packing::write_packing_csv(
         &dir.join("packing_initial.csv"),
         &test.world.particles.pos,
         &test.world.particles.radius,
     )
     .map_err(Failure::run)?;
-    output.on_progress = Box::new(progress_reporter(bar.clone(), plain));
-    let steps_before = test.world.step;
-    let result = test.run(&mut output);
+    continue_run(test, Cursor::default(), output, bar, n_threads, started)
+}
+
+/// `grainbreak resume DIR`: continues a stopped run from its checkpoint.
+pub fn resume(
+    dir: &Path,
+    threads: Option<usize>,
+    stop_at_step: Option<u64>,
+) -> Result<(), Failure> {
+    let (ck, path) = checkpoint::read(dir).map_err(Failure::usage)?;
+    if ck.cursor.finished(&ck.test) {
+        println!(
+            "{}: the run has finished (its checkpoint is after the last stage); nothing to do",
+            dir.display()
+        );
+        return Ok(());
+    }
+    let n_threads = init_threads(threads.unwrap_or(ck.test.config.solver.threads))?;
+    let cfg = ck.test.config.clone();
+    let mut output = RunOutput::with_state(dir, cfg.output.vtk, ck.output);
+    configure(&mut output, &cfg, stop_at_step);
+    eprintln!(
+        "resuming {} from {} (stage {}, step {} of the stage)",
+        dir.display(),
+        path.display(),
+        ck.cursor.stage,
+        ck.cursor.steps
+    );
+    let bar = stage_bar(cfg.loading.stage_targets().len());
+    continue_run(ck.test, ck.cursor, output, bar, n_threads, Instant::now())
+}
+
+/// Runs a prepared (or restored) test from `cursor` and writes its outputs, whatever happens.
+fn continue_run(
+    mut test: OedometerTest,
+    cursor: Cursor,
+    mut output: RunOutput,
+    bar: ProgressBar,
+    n_threads: usize,
+    started: Instant,
+) -> Result<(), Failure> {
+    let dir = output.dir.clone();
+    output.on_progress = Box::new(progress_reporter(bar.clone(), plain_output()));
+    let result = test.run_from(cursor, &mut output);
     bar.finish_and_clear();
-    let wall = started.elapsed().as_secs_f64();
+    let wall = output.state().wall_seconds_before + started.elapsed().as_secs_f64();
+    let interrupted = output.stop.load(std::sync::atomic::Ordering::SeqCst)
+        || result.as_ref().is_err_and(|e| {
+            matches!(e.downcast_ref::<StageError>(), Some(StageError::Stopped(m)) if m == STOPPED)
+        });
+    let fault = result
+        .as_ref()
+        .err()
+        .and_then(|e| e.downcast_ref::<StageError>())
+        .is_some_and(|e| !matches!(e, StageError::Stopped(_) | StageError::NotConverged { .. }));
+    if fault {
+        output
+            .write_fault_snapshot(&test.world)
+            .map_err(Failure::run)?;
+    }
     // Whatever happened, leave the final packing, the plots and the summary of what was done.
     packing::write_packing_csv(
         &dir.join("packing_final.csv"),
@@ -199,14 +274,7 @@ pub fn run(
         &test.world.particles.radius,
     )
     .map_err(Failure::run)?;
-    let summary = summary_json(
-        &test,
-        &output,
-        n_threads,
-        wall,
-        test.world.step - steps_before,
-        result.as_ref().err(),
-    );
+    let summary = summary_json(&test, &output, n_threads, wall, result.as_ref().err());
     crate::io::atomic::write_bytes_atomic(
         &dir.join("summary.json"),
         serde_json::to_string_pretty(&summary)
@@ -215,19 +283,30 @@ pub fn run(
     )
     .map_err(Failure::run)?;
     if !output.records().is_empty() {
-        crate::io::run_folder::derive_all(&dir, cfg.output.plots).map_err(Failure::run)?;
+        crate::io::run_folder::derive_all(&dir, test.config.output.plots).map_err(Failure::run)?;
     }
-    if output.stop.load(std::sync::atomic::Ordering::SeqCst) {
+    if interrupted {
         return Err(Failure::interrupted(anyhow::anyhow!(
-            "interrupted: the files up to the last recorded state are in {}",
+            "stopped: a checkpoint and the files up to the last recorded state are in {}; continue with `grainbreak resume {}`",
+            dir.display(),
             dir.display()
         )));
     }
     result.map_err(|e| {
-        Failure::run(e.context(format!(
-            "the run stopped; files up to the last recorded state are in {}",
-            dir.display()
-        )))
+        let what = if fault {
+            format!(
+                "the run stopped on a numerical fault; the state at the fault is in {}/fault/ (ParaView), the last good checkpoint in {}/{}",
+                dir.display(),
+                dir.display(),
+                checkpoint::FILE
+            )
+        } else {
+            format!(
+                "the run stopped; files up to the last recorded state are in {}",
+                dir.display()
+            )
+        };
+        Failure::run(e.context(what))
     })?;
     let last = output.records().last();
     println!(
@@ -249,9 +328,9 @@ fn summary_json(
     out: &RunOutput,
     threads: usize,
     wall: f64,
-    run_steps: u64,
     error: Option<&anyhow::Error>,
 ) -> serde_json::Value {
+    let run_steps = t.world.step - t.loading_start_step;
     let recs = out.records();
     let w = &t.world;
     let c = &t.config;

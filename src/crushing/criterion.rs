@@ -132,7 +132,7 @@ pub fn bin_distributions(
 /// fixed logarithmic stress grid (levels `10^{j/n}` Pa) and is redrawn from `p(f)` at each level,
 /// so the survival `G(σ)` is one function and `h = 1 − G(σ_v)/G(σ_prev)` composes exactly over
 /// any sequence of checks. Between two consecutive levels it is the formula of SCIENCE.md §4.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct HazardGrid {
     /// Levels per decade of `σ_v`; 0 = no grid (the single-interval formula).
     pub levels_per_decade: f64,

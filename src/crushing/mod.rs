@@ -26,7 +26,7 @@ const STRENGTH_PURPOSE: u64 = 0x57;
 const ANGLE_PURPOSE: u64 = 0xA6;
 
 /// Diameter-index bins, geometric in `I_d = d/d₅₀`.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DiameterBins {
     /// Lower edge of the first bin.
     pub lowest: f64,
@@ -54,7 +54,7 @@ impl DiameterBins {
 }
 
 /// Everything the crushing needs to know.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct CrushingParameters {
     /// Criterion.
     pub criterion: Criterion,
@@ -101,7 +101,7 @@ pub struct GrainMemory {
 }
 
 /// One crushing event.
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct CrushEvent {
     /// Stage.
     pub stage: usize,
@@ -129,8 +129,8 @@ pub struct CrushEvent {
     pub i_d: f64,
     /// Ids of the fragments.
     pub fragment_ids: Vec<u64>,
-    /// Pattern name.
-    pub pattern: &'static str,
+    /// Fragment pattern.
+    pub pattern: FragmentPattern,
     /// Elastic energy its contacts held just before, J.
     pub parent_elastic_j: f64,
     /// Kinetic energy of the fragments minus the parent's, J (inertial masses).
@@ -140,7 +140,7 @@ pub struct CrushEvent {
 }
 
 /// Per-bin sums since the last recorded state.
-#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct BinTally {
     /// `Σ h` over the checks.
     pub hazard_sum: f64,
@@ -151,6 +151,7 @@ pub struct BinTally {
 }
 
 /// The crushing state of a run.
+#[derive(serde::Serialize, serde::Deserialize)]
 pub struct Crusher {
     /// Parameters.
     pub params: CrushingParameters,
@@ -183,7 +184,7 @@ pub fn f_histogram_edges() -> Vec<f64> {
 }
 
 /// Statistics of one diameter-index bin at a recorded state (`particle_stats.csv`).
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct BinStatistics {
     /// Lower edge in `I_d`.
     pub i_d_low: f64,
@@ -470,7 +471,7 @@ impl Crusher {
                 f: grain.f,
                 i_d: 2.0 * r / d50,
                 fragment_ids: ids,
-                pattern: prm.pattern.name(),
+                pattern: prm.pattern,
                 parent_elastic_j: particle_elastic_energy(w, k),
                 kinetic_change_j: -ke_parent,
                 mass_lost_kg: mass_lost,

@@ -32,7 +32,7 @@ pub enum ContactModel {
 
 /// Everything the force law needs about one kind of pair (grain–grain or grain–wall),
 /// computed once from the two materials.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PairParameters {
     /// Contact model.
     pub model: ContactModel,

@@ -17,7 +17,7 @@ pub const PARTICLE_CHUNK: usize = 512;
 pub const MAX_WALLS: usize = 8;
 
 /// Tuning of the time integration.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SolverParameters {
     /// Time step, s.
     pub dt: f64,
@@ -58,7 +58,7 @@ impl EnergyLedger {
 }
 
 /// Measurements of the last step.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct StepReport {
     /// Total force each wall exerts on the grains, N.
     pub wall_force: [DVec3; MAX_WALLS],
@@ -77,7 +77,7 @@ pub struct StepReport {
 }
 
 /// Wall-clock time spent in each stage of the step.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct StageTimers {
     /// First half kick and drift, wall motion.
     pub integrate: Duration,
@@ -206,6 +206,7 @@ impl GatherContext<'_> {
 }
 
 /// Everything that evolves: particles, walls, contacts and the bookkeeping of the step.
+#[derive(serde::Serialize, serde::Deserialize)]
 pub struct World {
     /// The spheres.
     pub particles: ParticleSet,
@@ -239,6 +240,8 @@ pub struct World {
     /// normal contact force of the previous step (0 = no cap).
     pub reference_force_fraction: f64,
     list_ids: Vec<ParticleHandle>,
+    /// Scratch of the gather, rewritten every step.
+    #[serde(skip)]
     chunk_sums: Vec<ChunkSums>,
     /// Per particle, bit `w` set when its `wall_history`/`wall_force` entries for wall `w` may
     /// be non-zero: particles away from every wall then cost no memory traffic for them.

@@ -28,7 +28,7 @@ pub enum WallShape {
 }
 
 /// A rigid wall that may translate.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct Wall {
     /// Short name used in reports ("bottom", "top", "ring", ...).
     pub name: String,

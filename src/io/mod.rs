@@ -2,6 +2,7 @@
 //! Every file is written atomically (temporary name, then rename).
 
 pub mod atomic;
+pub mod checkpoint;
 pub mod compare;
 pub mod figures;
 pub mod output;

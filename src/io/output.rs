@@ -35,12 +35,9 @@ fn write_rows(path: &Path, header: &str, rows: &[String]) -> std::io::Result<()>
     })
 }
 
-/// Writes a run folder as the test records its states.
-pub struct RunOutput {
-    /// The folder.
-    pub dir: PathBuf,
-    /// Write VTK files.
-    pub vtk: bool,
+/// What the writer of a run folder has accumulated (part of the checkpoint).
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
+pub struct OutputState {
     records: Vec<Record>,
     rows: Vec<CompressionRow>,
     gradings: Vec<GradingState>,
@@ -49,14 +46,28 @@ pub struct RunOutput {
     histogram_rows: Vec<String>,
     vtk_entries: Vec<(f64, String)>,
     contact_entries: Vec<(f64, String)>,
+    /// Wall time of the earlier sessions of a resumed run, s.
+    pub wall_seconds_before: f64,
+}
+
+/// Writes a run folder as the test records its states, and its checkpoints.
+pub struct RunOutput {
+    /// The folder.
+    pub dir: PathBuf,
+    /// Write VTK files.
+    pub vtk: bool,
+    state: OutputState,
     /// Progress callback (progress bar).
     pub on_progress: Box<dyn FnMut(&StageProgress)>,
     /// Set (by a signal handler) to stop the run at the next equilibrium check.
     pub stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    /// Wall time between checkpoints inside a stage (`None`: only at recorded states).
+    pub checkpoint_every: Option<std::time::Duration>,
+    last_checkpoint: std::time::Instant,
+    /// Stop (as a signal would) at the first equilibrium check at or after this step.
+    pub stop_at_step: Option<u64>,
+    stop_hit: bool,
 }
-
-/// The message a run stopped by [`RunOutput::stop`] ends with.
-pub const INTERRUPTED: &str = "interrupted by a signal";
 
 impl RunOutput {
     /// Creates the folder (and `vtk/`, `plots/`).
@@ -71,20 +82,39 @@ impl RunOutput {
         write_bytes_atomic(&dir.join(".write_test"), b"ok")
             .with_context(|| format!("{} is not writable", dir.display()))?;
         let _ = std::fs::remove_file(dir.join(".write_test"));
-        Ok(RunOutput {
+        Ok(Self::with_state(dir, vtk, OutputState::default()))
+    }
+
+    /// The writer of an existing run folder, continuing from a checkpoint's state.
+    pub fn with_state(dir: &Path, vtk: bool, state: OutputState) -> Self {
+        RunOutput {
             dir: dir.into(),
             vtk,
-            records: Vec::new(),
-            rows: Vec::new(),
-            gradings: Vec::new(),
-            sieves: Vec::new(),
-            stats_rows: Vec::new(),
-            histogram_rows: Vec::new(),
-            vtk_entries: Vec::new(),
-            contact_entries: Vec::new(),
+            state,
             on_progress: Box::new(|_| {}),
             stop: Default::default(),
-        })
+            checkpoint_every: None,
+            last_checkpoint: std::time::Instant::now(),
+            stop_at_step: None,
+            stop_hit: false,
+        }
+    }
+
+    /// Writes the state of `w` into `fault/` (particles and force chains for ParaView), for a
+    /// run stopped by a numerical fault.
+    pub fn write_fault_snapshot(&self, w: &crate::dem::World) -> std::io::Result<()> {
+        let dir = self.dir.join("fault");
+        std::fs::create_dir_all(&dir)?;
+        Self::write_frame(w, &dir, "particles.vtu", "contacts.vtu")
+    }
+
+    /// What it holds (for a checkpoint).
+    pub fn state(&self) -> &OutputState {
+        &self.state
+    }
+
+    fn stopping(&self) -> bool {
+        self.stop_hit || self.stop.load(std::sync::atomic::Ordering::SeqCst)
     }
 
     fn write_crushing_tables(&mut self, t: &OedometerTest, rec: &Record) -> std::io::Result<()> {
@@ -94,7 +124,7 @@ impl RunOutput {
                 .fit
                 .map(|f| f.columns())
                 .unwrap_or(("", f64::NAN, f64::NAN));
-            self.stats_rows.push(format!(
+            self.state.stats_rows.push(format!(
                 "{head},{:.6e},{:.6e},{},{},{:.4},{:.6e},{:.6},{:.6},{:.6},{:.6},{},{:.6},{:.6},{:.6e},{:.6e},{:.6e},{:.6}",
                 b.i_d_low, b.i_d_high, b.count, b.n_rattlers, b.coordination_mean, b.contact_force_mean_n, b.f_mean, b.f_p10, b.f_p50, b.f_p90, name, p1, p2, b.hazard_sum, b.weight_sum, b.carried, b.p_crush
             ));
@@ -102,7 +132,7 @@ impl RunOutput {
             for (k, &c) in b.f_histogram.iter().enumerate() {
                 if c > 0 {
                     let lo = if k == 0 { 0.0 } else { edges[k - 1] };
-                    self.histogram_rows.push(format!(
+                    self.state.histogram_rows.push(format!(
                         "{head},{:.6e},{:.6e},{lo:.4},{:.4},{c}",
                         b.i_d_low, b.i_d_high, edges[k]
                     ));
@@ -112,12 +142,12 @@ impl RunOutput {
         write_rows(
             &self.dir.join("particle_stats.csv"),
             STATS_COLUMNS,
-            &self.stats_rows,
+            &self.state.stats_rows,
         )?;
         write_rows(
             &self.dir.join("f_histograms.csv"),
             HISTOGRAM_COLUMNS,
-            &self.histogram_rows,
+            &self.state.histogram_rows,
         )?;
         write_atomic(&self.dir.join("crush_events.csv"), |w| {
             writeln!(w, "{EVENT_COLUMNS}")?;
@@ -142,7 +172,7 @@ impl RunOutput {
                     e.i_d,
                     e.fragment_ids.len(),
                     ids.join(";"),
-                    e.pattern,
+                    e.pattern.name(),
                     e.parent_elastic_j,
                     e.kinetic_change_j,
                     e.mass_lost_kg
@@ -157,26 +187,26 @@ impl RunOutput {
         let p = &t.world.particles;
         let c = &t.config;
         let d: Vec<f64> = p.radius.iter().map(|r| 2.0 * r).collect();
-        if self.sieves.is_empty() {
+        if self.state.sieves.is_empty() {
             // Fixed for the run, so every state shares the sieves: from below the finest
             // fragment the comminution limit allows (apollonian's d/3) to above the largest grain.
             let (lo, hi) = d
                 .iter()
                 .fold((f64::INFINITY, 0.0f64), |(a, b), &x| (a.min(x), b.max(x)));
             let lower = c.analysis.lower_size_m(c.crushing.d_min_m);
-            self.sieves = sieve_series(lo.min(lower).min(c.crushing.d_min_m / 3.0), hi);
+            self.state.sieves = sieve_series(lo.min(lower).min(c.crushing.d_min_m / 3.0), hi);
         }
         let lost_kg = t.crusher.mass_lost_kg;
         let lost_volume = lost_kg / c.material.density_kg_m3;
-        self.gradings.push(GradingState {
+        self.state.gradings.push(GradingState {
             stage: rec.stage,
             step: rec.step,
             sigma_v_pa: rec.state.sigma_v_pa,
-            percent_passing: percent_passing(&d, lost_volume, &self.sieves),
-            sieve_m: self.sieves.clone(),
+            percent_passing: percent_passing(&d, lost_volume, &self.state.sieves),
+            sieve_m: self.state.sieves.clone(),
         });
         let s = &rec.state;
-        self.rows.push(CompressionRow {
+        self.state.rows.push(CompressionRow {
             stage: rec.stage,
             step: rec.step,
             target_pa: rec.target_pa,
@@ -196,16 +226,20 @@ impl RunOutput {
             crushed_fraction: crushed_fraction(&p.mass, &p.generation, lost_kg),
             ..Default::default()
         });
-        derive_compression_columns(&mut self.rows, &self.gradings, &breakage_settings(c));
+        derive_compression_columns(
+            &mut self.state.rows,
+            &self.state.gradings,
+            &breakage_settings(c),
+        );
     }
 
     fn write_tables(&self) -> std::io::Result<()> {
-        super::tables::write_rows(&self.dir.join("compression.csv"), &self.rows)?;
-        let grading: Vec<_> = self.gradings.iter().flat_map(|g| g.rows()).collect();
+        super::tables::write_rows(&self.dir.join("compression.csv"), &self.state.rows)?;
+        let grading: Vec<_> = self.state.gradings.iter().flat_map(|g| g.rows()).collect();
         super::tables::write_rows(&self.dir.join("grading.csv"), &grading)?;
         write_atomic(&self.dir.join("energy.csv"), |w| {
             writeln!(w, "{ENERGY_COLUMNS}")?;
-            for r in &self.records {
+            for r in &self.state.records {
                 let e = &r.energy;
                 writeln!(
                     w,
@@ -228,16 +262,21 @@ impl RunOutput {
         })
     }
 
-    fn write_vtk(&mut self, t: &OedometerTest, rec: &Record) -> std::io::Result<()> {
-        let w = &t.world;
+    /// Writes the particles and the force chains of `w` as `dir/particles_name` and
+    /// `dir/contacts_name`.
+    fn write_frame(
+        w: &crate::dem::World,
+        dir: &Path,
+        pname: &str,
+        cname: &str,
+    ) -> std::io::Result<()> {
         let p = &w.particles;
         let (stress, count) = particle_stresses(w);
-        let name = format!("particles_{:04}.vtu", self.records.len() - 1);
         let pos: Vec<[f64; 3]> = p.pos.iter().map(|x| x.to_array()).collect();
         let vel: Vec<[f64; 3]> = p.vel.iter().map(|x| x.to_array()).collect();
         let st: Vec<[f64; 6]> = stress.iter().map(|s| s.0).collect();
         vtk::write_particles_vtu(
-            &self.dir.join("vtk").join(&name),
+            &dir.join(pname),
             &vtk::ParticleFrame {
                 ids: &p.id,
                 positions: &pos,
@@ -277,9 +316,8 @@ impl RunOutput {
                 }
             }
         }
-        let cname = format!("contacts_{:04}.vtu", self.records.len() - 1);
         vtk::write_contacts_vtu(
-            &self.dir.join("vtk").join(&cname),
+            &dir.join(cname),
             &vtk::ContactFrame {
                 endpoints: &ends,
                 normal_force: &fnorm,
@@ -287,38 +325,67 @@ impl RunOutput {
                 force: &force,
                 is_wall: &wall,
             },
-        )?;
+        )
+    }
+
+    fn write_vtk(&mut self, t: &OedometerTest) -> std::io::Result<()> {
+        let name = format!("particles_{:04}.vtu", self.state.records.len() - 1);
+        let cname = format!("contacts_{:04}.vtu", self.state.records.len() - 1);
+        Self::write_frame(&t.world, &self.dir.join("vtk"), &name, &cname)?;
         // ParaView's time axis is the record number; the stress is in compression.csv.
-        let idx = self.records.len() as f64 - 1.0;
-        let _ = rec;
-        self.vtk_entries.push((idx, format!("vtk/{name}")));
-        self.contact_entries.push((idx, format!("vtk/{cname}")));
-        vtk::write_pvd(&self.dir.join("particles.pvd"), &self.vtk_entries)?;
-        vtk::write_pvd(&self.dir.join("contacts.pvd"), &self.contact_entries)
+        let idx = self.state.records.len() as f64 - 1.0;
+        self.state.vtk_entries.push((idx, format!("vtk/{name}")));
+        self.state
+            .contact_entries
+            .push((idx, format!("vtk/{cname}")));
+        vtk::write_pvd(&self.dir.join("particles.pvd"), &self.state.vtk_entries)?;
+        vtk::write_pvd(&self.dir.join("contacts.pvd"), &self.state.contact_entries)
     }
 
     /// The records written so far.
     pub fn records(&self) -> &[Record] {
-        &self.records
+        &self.state.records
     }
 }
 
 impl Observer for RunOutput {
     fn progress(&mut self, p: &StageProgress) -> Result<(), String> {
         (self.on_progress)(p);
-        if self.stop.load(std::sync::atomic::Ordering::SeqCst) {
-            return Err(INTERRUPTED.into());
-        }
         Ok(())
     }
 
+    fn pause(&mut self, w: &crate::dem::World) -> bool {
+        if self.stop_at_step.is_some_and(|s| w.step >= s) {
+            self.stop_at_step = None;
+            self.stop_hit = true;
+        }
+        self.stopping()
+            || self
+                .checkpoint_every
+                .is_some_and(|d| self.last_checkpoint.elapsed() >= d)
+    }
+
+    fn checkpoint(
+        &mut self,
+        test: &OedometerTest,
+        cursor: &crate::protocol::Cursor,
+    ) -> anyhow::Result<()> {
+        super::checkpoint::write(&self.dir, cursor, test, &self.state)?;
+        self.last_checkpoint = std::time::Instant::now();
+        Ok(())
+    }
+
+    fn stop_requested(&mut self) -> bool {
+        self.stopping()
+    }
+
     fn record(&mut self, t: &OedometerTest, rec: &Record) -> anyhow::Result<()> {
-        self.records.push(*rec);
+        self.state.records.push(*rec);
         self.measure_state(t, rec);
         self.write_tables()?;
         self.write_crushing_tables(t, rec)?;
         if self.vtk {
-            self.write_vtk(t, rec)?;
+            self.write_vtk(t)?;
         }
         Ok(())
     }

@@ -122,7 +122,11 @@ pub fn run_prediction(
     initial: &GradingState,
 ) -> anyhow::Result<Prediction> {
     // Tables of older runs may hold 100.00000000000001 % (rounding of the mass sums).
-    let passing = initial.percent_passing.iter().map(|p| p.clamp(0.0, 100.0)).collect();
+    let passing = initial
+        .percent_passing
+        .iter()
+        .map(|p| p.clamp(0.0, 100.0))
+        .collect();
     let curve = GradingCurve::new(initial.sieve_m.clone(), passing)
         .map_err(|e| anyhow::anyhow!("initial grading: {e}"))?;
     Ok(predict(

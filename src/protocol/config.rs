@@ -405,6 +405,8 @@ pub struct OutputConfig {
     pub vtk: bool,
     /// Write the PNG/SVG plots.
     pub plots: bool,
+    /// Wall-clock minutes between checkpoints within a stage (0 = only at recorded states).
+    pub checkpoint_minutes: f64,
 }
 
 impl Default for OutputConfig {
@@ -412,6 +414,7 @@ impl Default for OutputConfig {
         OutputConfig {
             vtk: true,
             plots: true,
+            checkpoint_minutes: 10.0,
         }
     }
 }
@@ -721,6 +724,13 @@ impl Config {
                 "crushing.sibling_force_cap",
                 k.sibling_force_cap,
                 "a fraction, 0 < value <= 1",
+            ));
+        }
+        if !(self.output.checkpoint_minutes >= 0.0 && self.output.checkpoint_minutes.is_finite()) {
+            return Err(bad(
+                "output.checkpoint_minutes",
+                self.output.checkpoint_minutes,
+                "minutes >= 0 (0 = checkpoints only at recorded states)",
             ));
         }
         let a = &self.analysis;

@@ -16,12 +16,12 @@ use crate::dem::materials::{ContactModel, Material, PairParameters};
 use crate::dem::{ParticleSet, World};
 use config::{Config, ContactModelName, D50Reference};
 use oedometer::{
-    Cell, Servo, StageControl, StageError, StageProgress, max_platen_speed, measure, run_stage,
-    top_height,
+    Cell, Servo, StageControl, StageError, StageProgress, StageResume, max_platen_speed, measure,
+    run_stage, top_height,
 };
 
 /// Energy budget at a recorded state, cumulative since the end of preparation, J.
-#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct EnergyRow {
     /// Work of the walls on the grains.
     pub boundary_work_j: f64,
@@ -46,7 +46,7 @@ pub struct EnergyRow {
 }
 
 /// One recorded equilibrium state.
-#[derive(Clone, Copy, Debug, serde::Serialize)]
+#[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
 pub struct Record {
     /// Stage number (0 = seating).
     pub stage: usize,
@@ -76,10 +76,58 @@ pub trait Observer {
     }
     /// Called at every recorded state.
     fn record(&mut self, test: &OedometerTest, rec: &Record) -> anyhow::Result<()>;
+    /// Asked at every equilibrium check that did not end a stage: `true` pauses the stage so
+    /// that [`Observer::checkpoint`] can save it.
+    fn pause(&mut self, _w: &World) -> bool {
+        false
+    }
+    /// Called after every recorded state and every pause with the point the run can continue
+    /// from.
+    fn checkpoint(&mut self, _test: &OedometerTest, _cursor: &Cursor) -> anyhow::Result<()> {
+        Ok(())
+    }
+    /// Asked after a pause's checkpoint: `true` stops the run there.
+    fn stop_requested(&mut self) -> bool {
+        false
+    }
+}
+
+/// The message of a run stopped at a pause by its observer.
+pub const STOPPED: &str = "stopped at a checkpoint";
+
+/// Where a test is: the stage running (or next), the steps taken in it, and the height and time
+/// at its start (for the stage's strain rate).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Cursor {
+    /// Stage (0 = seating not yet recorded; `targets.len()` = finished).
+    pub stage: usize,
+    /// Steps already taken in that stage.
+    pub steps: usize,
+    /// Sample height when the stage started, m.
+    pub stage_height: f64,
+    /// Simulated time when the stage started, s.
+    pub stage_time: f64,
+}
+
+impl Cursor {
+    /// The start of `stage` in the world's current state.
+    pub fn stage_start(stage: usize, w: &World) -> Self {
+        Cursor {
+            stage,
+            steps: 0,
+            stage_height: top_height(w),
+            stage_time: w.time,
+        }
+    }
+
+    /// Whether the test has run every stage.
+    pub fn finished(&self, test: &OedometerTest) -> bool {
+        self.stage >= test.targets.len()
+    }
 }
 
 /// How the test started.
-#[derive(Clone, Debug, Default, serde::Serialize)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct PreparationReport {
     /// `radius-growth` or `packing-file`.
     pub method: String,
@@ -92,6 +140,7 @@ pub struct PreparationReport {
 }
 
 /// A running oedometer test.
+#[derive(serde::Serialize, serde::Deserialize)]
 pub struct OedometerTest {
     /// The DEM state.
     pub world: World,
@@ -125,6 +174,8 @@ pub struct OedometerTest {
     pub last_statistics: Vec<BinStatistics>,
     /// True mass of the grains at the start, kg.
     pub mass_initial_kg: f64,
+    /// Step count when loading started (after preparation).
+    pub loading_start_step: u64,
 }
 
 /// The crushing parameters of a config; `d50` (m) is the initial mass-median diameter.
@@ -327,7 +378,9 @@ impl OedometerTest {
                     &control_for(top, d50_of_spheres(&diam)),
                     progress,
                     &mut |_, _, _| 0,
-                )?;
+                    StageResume::new_stage(&mut |_| false),
+                )?
+                .steps;
                 w.energy = Default::default();
                 (
                     w,
@@ -406,6 +459,7 @@ impl OedometerTest {
         let baseline_elastic = world.elastic_energy();
         let baseline_kinetic = world.kinetic_energy();
         let n = world.particles.len();
+        let world_step = world.step;
         Ok(OedometerTest {
             world,
             cell,
@@ -424,6 +478,7 @@ impl OedometerTest {
             crusher,
             last_statistics: Vec::new(),
             mass_initial_kg,
+            loading_start_step: world_step,
         })
     }
 
@@ -466,49 +521,79 @@ impl OedometerTest {
 
     /// Records the seated state and runs every stage, handing each record to `obs`.
     pub fn run(&mut self, obs: &mut dyn Observer) -> Result<(), anyhow::Error> {
-        let first = self.make_record(0, 0.0);
-        self.last_statistics = self
-            .crusher
-            .record_statistics(&self.world, first.state.sigma_v_pa);
-        self.records.push(first);
-        obs.record(self, &first)?;
+        self.run_from(Cursor::default(), obs)
+    }
+
+    /// Runs the test on from `cursor` (the start, or where a checkpoint stopped). At every
+    /// recorded state, and whenever the observer asks for a pause at an equilibrium check, the
+    /// observer gets a [`Cursor`] from which the same run continues bit for bit.
+    pub fn run_from(&mut self, mut cursor: Cursor, obs: &mut dyn Observer) -> anyhow::Result<()> {
+        if cursor.stage == 0 {
+            let first = self.make_record(0, 0.0);
+            self.last_statistics = self
+                .crusher
+                .record_statistics(&self.world, first.state.sigma_v_pa);
+            self.records.push(first);
+            obs.record(self, &first)?;
+            cursor = Cursor::stage_start(1, &self.world);
+            obs.checkpoint(self, &cursor)?;
+        }
         let rho = self.inertial_density;
-        for stage in 1..self.targets.len() {
+        while cursor.stage < self.targets.len() {
+            let stage = cursor.stage;
             let target = self.targets[stage];
-            let h0 = top_height(&self.world);
-            let t0 = self.world.time;
             let mut ctl = self.control;
             ctl.servo.max_speed = max_platen_speed(
                 self.config.solver.max_inertial_number,
-                h0,
+                cursor.stage_height,
                 self.d50,
                 rho,
                 target,
             );
-            let mut prog = |p: &StageProgress| obs.progress(p);
-            let crusher = &mut self.crusher;
-            let mut crush = |w: &mut World, sigma_v: f64, _at_equilibrium: bool| {
-                crusher.check(w, sigma_v, stage)
+            let end = {
+                // Both callbacks reach the observer; run_stage never calls them at once.
+                let shared = std::cell::RefCell::new(&mut *obs);
+                let mut prog = |p: &StageProgress| shared.borrow_mut().progress(p);
+                let crusher = &mut self.crusher;
+                let mut crush = |w: &mut World, sigma_v: f64, _at_equilibrium: bool| {
+                    crusher.check(w, sigma_v, stage)
+                };
+                let mut pause = |w: &World| shared.borrow_mut().pause(w);
+                run_stage(
+                    &mut self.world,
+                    &self.cell,
+                    self.solid_volume,
+                    stage,
+                    target,
+                    &ctl,
+                    &mut prog,
+                    &mut crush,
+                    StageResume {
+                        steps: cursor.steps,
+                        pause: &mut pause,
+                    },
+                )?
             };
-            run_stage(
-                &mut self.world,
-                &self.cell,
-                self.solid_volume,
-                stage,
-                target,
-                &ctl,
-                &mut prog,
-                &mut crush,
-            )?;
+            if end.paused {
+                cursor.steps = end.steps;
+                obs.checkpoint(self, &cursor)?;
+                if obs.stop_requested() {
+                    return Err(StageError::Stopped(STOPPED.into()).into());
+                }
+                continue;
+            }
+            let h0 = cursor.stage_height;
             let rate = (top_height(&self.world) - h0).abs()
                 / h0
-                / (self.world.time - t0).max(f64::MIN_POSITIVE);
+                / (self.world.time - cursor.stage_time).max(f64::MIN_POSITIVE);
             let rec = self.make_record(stage, rate);
             self.last_statistics = self
                 .crusher
                 .record_statistics(&self.world, rec.state.sigma_v_pa);
             self.records.push(rec);
             obs.record(self, &rec)?;
+            cursor = Cursor::stage_start(stage + 1, &self.world);
+            obs.checkpoint(self, &cursor)?;
         }
         Ok(())
     }

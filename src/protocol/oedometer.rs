@@ -15,7 +15,7 @@ pub const TOP: usize = 1;
 pub const RING: usize = 2;
 
 /// Geometry and contact parameters of the cell.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
 pub struct Cell {
     /// Inner radius of the ring, m.
     pub radius_m: f64,
@@ -59,7 +59,7 @@ pub fn top_height(w: &World) -> f64 {
 }
 
 /// Everything measured on the sample at one instant (SI, compression positive).
-#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct SampleState {
     /// Sample height, m.
     pub height_m: f64,
@@ -109,7 +109,7 @@ pub fn measure(w: &World, cell: &Cell, solid_volume: f64) -> SampleState {
 /// The servo on the top platen: `v = g (σ_target − σ_top)`, with `g` from the current platen
 /// contact stiffness (as PFC's servo), clamped to a speed limit that keeps the inertial number
 /// at its maximum for the larger of the target and the current stress.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
 pub struct Servo {
     /// Fraction of the stiffness-based gain, (0, 1].
     pub gain: f64,
@@ -256,7 +256,7 @@ pub fn check_faults(w: &World, limit: f64) -> Result<(), StageError> {
 }
 
 /// Equilibrium and speed settings of a stage run.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
 pub struct StageControl {
     /// Servo.
     pub servo: Servo,
@@ -272,6 +272,32 @@ pub struct StageControl {
     pub crush_interval: usize,
     /// Largest overlap allowed, as a fraction of the smaller radius.
     pub max_overlap_ratio: f64,
+}
+
+/// Where a stage run starts and when it pauses.
+pub struct StageResume<'a> {
+    /// Steps of the stage already taken (0 for a new stage).
+    pub steps: usize,
+    /// Asked after every equilibrium check that did not end the stage; `true` returns from
+    /// the stage with `paused` set, in a state from which calling again with the returned
+    /// `steps` continues exactly as if it had not stopped.
+    pub pause: &'a mut dyn FnMut(&World) -> bool,
+}
+
+impl StageResume<'_> {
+    /// A stage from its start that never pauses.
+    pub fn new_stage(pause: &mut dyn FnMut(&World) -> bool) -> StageResume<'_> {
+        StageResume { steps: 0, pause }
+    }
+}
+
+/// How a stage run ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StageEnd {
+    /// Steps of the stage taken so far.
+    pub steps: usize,
+    /// Paused (not finished).
+    pub paused: bool,
 }
 
 /// A crushing check: `(world, σ_v in Pa, at equilibrium) → grains replaced`.
@@ -303,10 +329,11 @@ pub fn run_stage(
     ctl: &StageControl,
     progress: &mut dyn FnMut(&StageProgress) -> Result<(), String>,
     crush: &mut CrushHook,
-) -> Result<usize, StageError> {
+    resume: StageResume,
+) -> Result<StageEnd, StageError> {
     let area = cell.area();
     let dt = w.solver.dt;
-    let mut steps = 0usize;
+    let mut steps = resume.steps;
     loop {
         let sigma_top = -w.last.wall_force[TOP].z / area;
         let vz = ctl
@@ -337,7 +364,16 @@ pub fn run_stage(
                 && crush(w, state.sigma_v_pa, true) == 0
             {
                 w.walls[TOP].velocity = DVec3::ZERO;
-                return Ok(steps);
+                return Ok(StageEnd {
+                    steps,
+                    paused: false,
+                });
+            }
+            if (resume.pause)(w) {
+                return Ok(StageEnd {
+                    steps,
+                    paused: true,
+                });
             }
             if steps >= ctl.max_steps {
                 return Err(StageError::NotConverged {

@@ -12,7 +12,9 @@
 //! gives the loosest this protocol makes. The friction is bisected on [0, μ] until
 //! `|e − e_target| < tolerance` or the attempts run out (the closest attempt is kept).
 
-use super::oedometer::{Cell, StageControl, StageError, StageProgress, TOP, run_stage, top_height};
+use super::oedometer::{
+    Cell, StageControl, StageError, StageProgress, StageResume, TOP, run_stage, top_height,
+};
 use crate::dem::{ParticleSet, SolverParameters, World};
 use crate::math::DVec3;
 use rand::{Rng, RngExt};
@@ -256,7 +258,9 @@ pub fn prepare(
             &rough,
             progress,
             &mut |_, _, _| 0,
-        )? as u64;
+            StageResume::new_stage(&mut |_| false),
+        )?
+        .steps as u64;
         w.pair_params.friction = plan.friction;
         // Restoring the friction: springs of sliding contacts stay within the larger cap.
         steps += run_stage(
@@ -268,7 +272,9 @@ pub fn prepare(
             &plan.control,
             progress,
             &mut |_, _, _| 0,
-        )? as u64;
+            StageResume::new_stage(&mut |_| false),
+        )?
+        .steps as u64;
         let e = plan.cell.area() * top_height(&w) / vs - 1.0;
         Ok((w, e, steps))
     };

@@ -15,7 +15,7 @@ use rayon::prelude::*;
 pub const PAIR_CHUNK: usize = 2048;
 
 /// Sums over the pairs of one step (elastic energy is a state, dissipations are increments).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PairTotals {
     /// Elastic energy stored in particle–particle contacts, J.
     pub elastic_j: f64,
@@ -46,7 +46,7 @@ impl PairTotals {
 }
 
 /// The Verlet list of candidate pairs and everything stored per pair (struct of arrays).
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct ContactSet {
     /// First particle index of each pair (`i < j`).
     pub i: Vec<u32>,

@@ -17,7 +17,7 @@ use crate::math::stream;
 use criterion::{CheckOutcome, CheckedGrain, Criterion, decide};
 use fragments::FragmentPattern;
 use rand::RngExt;
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use strength::WeibullStrength;
 use tensile::{TensileMeasure, tensile_stress};
 
@@ -156,7 +156,8 @@ pub struct Crusher {
     /// Parameters.
     pub params: CrushingParameters,
     /// Memory per grain id.
-    pub memory: HashMap<u64, GrainMemory>,
+    /// (Ordered, so that a checkpoint's bytes depend on the state alone.)
+    pub memory: BTreeMap<u64, GrainMemory>,
     /// Expected count each bin carries.
     pub carried: Vec<f64>,
     /// Checks done.
@@ -170,7 +171,7 @@ pub struct Crusher {
     /// Sums since the last recorded state.
     pub tally: Vec<BinTally>,
     /// Bin of every grain with contacts at the last recorded state.
-    previous_bins: HashMap<u64, usize>,
+    previous_bins: BTreeMap<u64, usize>,
     /// Events at the last recorded state.
     events_at_record: usize,
 }
@@ -225,14 +226,14 @@ impl Crusher {
     pub fn new(params: CrushingParameters, p: &ParticleSet) -> Self {
         let n_bins = params.bins.count;
         let mut c = Crusher {
-            memory: HashMap::new(),
+            memory: BTreeMap::new(),
             carried: vec![0.0; n_bins],
             checks: 0,
             events: Vec::new(),
             mass_lost_kg: 0.0,
             max_check_energy_j: 0.0,
             tally: vec![BinTally::default(); n_bins],
-            previous_bins: HashMap::new(),
+            previous_bins: BTreeMap::new(),
             events_at_record: 0,
             params,
         };
@@ -561,7 +562,7 @@ impl Crusher {
         let mut f_by_bin: Vec<Vec<f64>> = vec![Vec::new(); nb];
         let (mut rattlers, mut contacts, mut force_sum) =
             (vec![0usize; nb], vec![0usize; nb], vec![0.0f64; nb]);
-        let mut now_bins = HashMap::new();
+        let mut now_bins = BTreeMap::new();
         for k in 0..w.particles.len() {
             let b = cls[k].2;
             if states[k].contacts == 0 {

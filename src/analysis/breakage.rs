@@ -91,8 +91,12 @@ pub fn percent_passing(diameters_m: &[f64], lost_volume_m3: f64, sieves_m: &[f64
     if total <= 0.0 {
         return vec![0.0; sieves_m.len()];
     }
+    let passing = passing_of_spheres(diameters_m, sieves_m);
+    if lost == 0.0 {
+        return passing;
+    }
     // Clamped: the mass sums round, and 100.00000000000001 % is not a grading.
-    passing_of_spheres(diameters_m, sieves_m)
+    passing
         .into_iter()
         .map(|p| ((p * grains + 100.0 * lost) / total).clamp(0.0, 100.0))
         .collect()

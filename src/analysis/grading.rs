@@ -133,14 +133,15 @@ pub fn passing_of_spheres(diameters: &[f64], sieves: &[f64]) -> Vec<f64> {
     let mut d: Vec<f64> = diameters.to_vec();
     d.sort_by(f64::total_cmp);
     let m: Vec<f64> = d.iter().map(|x| x * x * x).collect();
-    let total: f64 = m.iter().sum();
     let mut cum = vec![0.0; d.len() + 1];
     for k in 0..d.len() {
         cum[k + 1] = cum[k] + m[k];
     }
+    let total = cum[d.len()];
+    // Exactly 0 and 100 at the ends (the ratio of a sum to itself is 1 to the bit).
     sieves
         .iter()
-        .map(|&s| 100.0 * cum[d.partition_point(|&x| x < s)] / total.max(f64::MIN_POSITIVE))
+        .map(|&s| 100.0 * (cum[d.partition_point(|&x| x < s)] / total.max(f64::MIN_POSITIVE)))
         .collect()
 }
 

@@ -143,8 +143,8 @@ pub fn first_unloading(rows: &[CompressionRow]) -> usize {
         .map_or(rows.len(), |k| k + 1)
 }
 
-/// The compression-curve analysis of the recorded states (the seating row included: it is the
-/// first loading state).
+/// The compression-curve analysis of the recorded states (the seating row is the first loading
+/// state of the curve, but its K₀ is left out of the K₀ means).
 pub fn analyze_rows(rows: &[CompressionRow]) -> CompressionAnalysis {
     let k_unload = first_unloading(rows);
     let states: Vec<CompressionState> = rows
@@ -153,7 +153,9 @@ pub fn analyze_rows(rows: &[CompressionRow]) -> CompressionAnalysis {
         .map(|(k, r)| CompressionState {
             sigma_v_pa: r.sigma_v_pa,
             void_ratio: r.void_ratio,
-            k0: r.k0,
+            // The seated sample's K₀ is the preparation's, not the loading's (1.1–1.3 in
+            // docs/validation.md): the K₀ means leave it out (they skip non-finite values).
+            k0: if r.stage == 0 { f64::NAN } else { r.k0 },
             unloading: k >= k_unload,
         })
         .collect();

@@ -1,7 +1,7 @@
 //! The figures of a run (SCIENCE.md §6) and of a comparison of runs, built from the run's
 //! tables and drawn with [`super::plot`]. Stresses are shown in MPa, sizes in mm.
 
-use super::plot::{Axis, Band, Figure, Series, SeriesStyle, write_figure};
+use super::plot::{Axis, Band, Figure, PALETTE, Series, SeriesStyle, write_figure};
 use crate::analysis::compression::{CompressionAnalysis, fit_line};
 use crate::analysis::results::{GradingState, first_unloading};
 use crate::analysis::tables::{CompressionRow, HistogramRow, PredictionRow, StatsRow};
@@ -66,6 +66,37 @@ const SIGMA: &str = "vertical stress σ_v (MPa)";
 
 /// Points of a curve, `(x, y)`.
 type Points = Vec<(f64, f64)>;
+/// A breakage index of a recorded state, and of a predicted one.
+type Index = fn(&CompressionRow) -> Option<f64>;
+type PredIndex = fn(&PredictionRow) -> Option<f64>;
+/// Name, colour and the two selectors of a breakage index.
+type BreakageSeries = (&'static str, (u8, u8, u8), Index, PredIndex);
+
+/// Writes figures into a folder and keeps the list for the report.
+struct Sink {
+    dir: PathBuf,
+    files: Vec<FigureFile>,
+}
+
+impl Sink {
+    fn new(dir: &Path) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(dir)?;
+        Ok(Sink {
+            dir: dir.into(),
+            files: Vec::new(),
+        })
+    }
+
+    fn emit(&mut self, name: &str, fig: Figure) -> anyhow::Result<()> {
+        let (png, _) = write_figure(&self.dir.join(name), &fig)?;
+        self.files.push(FigureFile {
+            name: name.into(),
+            title: fig.title,
+            png,
+        });
+        Ok(())
+    }
+}
 
 /// Loading and unloading branches as `(σ_v MPa, y)`; the unloading branch starts at the peak.
 fn branches(
@@ -228,17 +259,7 @@ fn density(h: &[&HistogramRow], total: usize) -> Vec<(f64, f64)> {
 
 /// Writes every figure of a run into `plots` and returns them in report order.
 pub fn write_run_figures(plots: &Path, v: &RunView) -> anyhow::Result<Vec<FigureFile>> {
-    std::fs::create_dir_all(plots)?;
-    let mut out = Vec::new();
-    let mut emit = |name: &str, fig: Figure| -> anyhow::Result<()> {
-        let (png, _) = write_figure(&plots.join(name), &fig)?;
-        out.push(FigureFile {
-            name: name.into(),
-            title: fig.title.clone(),
-            png,
-        });
-        Ok(())
-    };
+    let mut sink = Sink::new(plots)?;
     let fig = |title: &str, x: Axis, y: Axis, series: Vec<Series>| Figure {
         title: title.into(),
         x,
@@ -249,7 +270,7 @@ pub fn write_run_figures(plots: &Path, v: &RunView) -> anyhow::Result<Vec<Figure
 
     let mut s = Vec::new();
     with_branches(&mut s, "", v.rows, |r| Some(r.void_ratio), None);
-    emit(
+    sink.emit(
         "compression",
         fig(
             "Compression curve",
@@ -262,7 +283,7 @@ pub fn write_run_figures(plots: &Path, v: &RunView) -> anyhow::Result<Vec<Figure
     let mut s = Vec::new();
     with_branches(&mut s, "", v.rows, |r| Some(r.void_ratio), None);
     s.extend(ncl_line(v.rows, v.analysis));
-    emit(
+    sink.emit(
         "compression_loglog",
         fig(
             "log e – log σ_v with the normal compression line",
@@ -272,11 +293,16 @@ pub fn write_run_figures(plots: &Path, v: &RunView) -> anyhow::Result<Vec<Figure
         ),
     )?;
 
+    let n = v.gradings.len().max(2) as f64 - 1.0;
     let s: Vec<Series> = v
         .gradings
         .iter()
-        .map(|g| {
-            series(
+        .enumerate()
+        .map(|(k, g)| {
+            // Blue to red with the state, so the curves read in order of loading.
+            let t = k as f64 / n;
+            let shade = ((40.0 + 200.0 * t) as u8, 60, (230.0 - 200.0 * t) as u8);
+            let mut c = series(
                 state_label(v.rows, g.stage, g.step, g.sigma_v_pa),
                 g.sieve_m
                     .iter()
@@ -284,10 +310,12 @@ pub fn write_run_figures(plots: &Path, v: &RunView) -> anyhow::Result<Vec<Figure
                     .map(|(&d, &p)| (d * 1e3, p))
                     .collect(),
                 SeriesStyle::Line,
-            )
+            );
+            c.color = Some(shade);
+            c
         })
         .collect();
-    emit(
+    sink.emit(
         "grading",
         fig(
             "Grading at each recorded state",
@@ -299,51 +327,34 @@ pub fn write_run_figures(plots: &Path, v: &RunView) -> anyhow::Result<Vec<Figure
 
     let mut s = Vec::new();
     let load = &v.rows[..first_unloading(v.rows)];
-    let dem = |y: fn(&CompressionRow) -> Option<f64>| -> Vec<(f64, f64)> {
+    let dem = |y: Index| -> Points {
         load.iter()
             .filter_map(|r| y(r).map(|b| (mpa(r.sigma_v_pa), b)))
             .collect()
     };
-    s.push(colored(
-        series(
-            "B_r (Hardin), DEM",
-            dem(|r| r.br_hardin),
-            SeriesStyle::LinePoints,
-        ),
-        (31, 119, 180),
-    ));
-    s.push(colored(
-        series(
-            "B_r* (Einav), DEM",
-            dem(|r| r.br_einav),
-            SeriesStyle::LinePoints,
-        ),
-        (255, 127, 14),
-    ));
-    if let Some(p) = v.prediction {
-        let pred = |y: fn(&PredictionRow) -> Option<f64>| -> Vec<(f64, f64)> {
-            p.iter()
-                .filter_map(|r| y(r).map(|b| (mpa(r.sigma_v_pa), b)))
-                .collect()
-        };
+    let indices: [BreakageSeries; 2] = [
+        ("B_r (Hardin)", PALETTE[0], |r| r.br_hardin, |r| r.br_hardin),
+        ("B_r* (Einav)", PALETTE[1], |r| r.br_einav, |r| r.br_einav),
+    ];
+    for (name, color, y, _) in indices {
         s.push(colored(
-            series(
-                "B_r, prediction",
-                pred(|r| r.br_hardin),
-                SeriesStyle::Dashed,
-            ),
-            (31, 119, 180),
-        ));
-        s.push(colored(
-            series(
-                "B_r*, prediction",
-                pred(|r| r.br_einav),
-                SeriesStyle::Dashed,
-            ),
-            (255, 127, 14),
+            series(format!("{name}, DEM"), dem(y), SeriesStyle::LinePoints),
+            color,
         ));
     }
-    emit(
+    if let Some(p) = v.prediction {
+        for (name, color, _, y) in indices {
+            let pts = p
+                .iter()
+                .filter_map(|r| y(r).map(|b| (mpa(r.sigma_v_pa), b)))
+                .collect();
+            s.push(colored(
+                series(format!("{name}, prediction"), pts, SeriesStyle::Dashed),
+                color,
+            ));
+        }
+    }
+    sink.emit(
         "breakage",
         fig(
             "Relative breakage: DEM and analytic prediction",
@@ -367,7 +378,7 @@ pub fn write_run_figures(plots: &Path, v: &RunView) -> anyhow::Result<Vec<Figure
             SeriesStyle::Dashed,
         ));
     }
-    emit(
+    sink.emit(
         "crushed_fraction",
         fig(
             "Crushed mass fraction",
@@ -397,7 +408,7 @@ pub fn write_run_figures(plots: &Path, v: &RunView) -> anyhow::Result<Vec<Figure
                 })
             })
             .collect();
-        emit(
+        sink.emit(
             &format!("f_distribution_{}", n + 1),
             fig(
                 &format!("p(f | I_d) at σ_v = {:.3} MPa", mpa(sigma)),
@@ -429,7 +440,7 @@ pub fn write_run_figures(plots: &Path, v: &RunView) -> anyhow::Result<Vec<Figure
                 .then(|| series(format!("I_d {lo:.3}–{hi:.3}"), pts, SeriesStyle::LinePoints))
         })
         .collect();
-    emit(
+    sink.emit(
         "crushing_probability",
         fig(
             "Crushing probability per I_d bin since the previous state",
@@ -441,7 +452,7 @@ pub fn write_run_figures(plots: &Path, v: &RunView) -> anyhow::Result<Vec<Figure
 
     let mut s = Vec::new();
     with_branches(&mut s, "", v.rows, |r| Some(r.k0), None);
-    emit(
+    sink.emit(
         "k0",
         fig(
             "Lateral stress ratio K₀",
@@ -450,7 +461,7 @@ pub fn write_run_figures(plots: &Path, v: &RunView) -> anyhow::Result<Vec<Figure
             s,
         ),
     )?;
-    Ok(out)
+    Ok(sink.files)
 }
 
 /// One run of a comparison, with the spread of its seeds when it stands for several.
@@ -512,30 +523,8 @@ pub fn write_comparison_figures(
     runs: &[ComparedRun],
     lab: Option<&LabOverlay>,
 ) -> anyhow::Result<Vec<FigureFile>> {
-    std::fs::create_dir_all(plots)?;
-    let mut out = Vec::new();
-    let mut emit = |name: &str, fig: Figure| -> anyhow::Result<()> {
-        let (png, _) = write_figure(&plots.join(name), &fig)?;
-        out.push(FigureFile {
-            name: name.into(),
-            title: fig.title.clone(),
-            png,
-        });
-        Ok(())
-    };
-    let palette = |k: usize| -> (u8, u8, u8) {
-        const P: [(u8, u8, u8); 8] = [
-            (31, 119, 180),
-            (255, 127, 14),
-            (44, 160, 44),
-            (214, 39, 40),
-            (148, 103, 189),
-            (140, 86, 75),
-            (227, 119, 194),
-            (127, 127, 127),
-        ];
-        P[k % P.len()]
-    };
+    let mut sink = Sink::new(plots)?;
+    let palette = |k: usize| PALETTE[k % PALETTE.len()];
     let banded = |title: &str,
                   ylabel: &str,
                   ylog: bool,
@@ -575,7 +564,7 @@ pub fn write_comparison_figures(
         }
     };
     let lab_e = lab.map(|l| l.curve.iter().map(|&(s, e)| (mpa(s), e)).collect());
-    emit(
+    sink.emit(
         "compare_compression",
         banded(
             "Compression curves (loading)",
@@ -585,7 +574,7 @@ pub fn write_comparison_figures(
             lab_e,
         ),
     )?;
-    emit(
+    sink.emit(
         "compare_breakage",
         banded(
             "Hardin's relative breakage B_r",
@@ -595,7 +584,7 @@ pub fn write_comparison_figures(
             None,
         ),
     )?;
-    emit(
+    sink.emit(
         "compare_k0",
         banded("K₀ on loading", "K₀", false, &|r| Some(r.k0), None),
     )?;
@@ -634,7 +623,7 @@ pub fn write_comparison_figures(
             (0, 0, 0),
         ));
     }
-    emit(
+    sink.emit(
         "compare_grading",
         Figure {
             title: "Gradings: initial (dashed) and at the largest stress (first seed)".into(),
@@ -645,52 +634,71 @@ pub fn write_comparison_figures(
         },
     )?;
 
-    // Per-bin crushing probability against I_d over the whole loading: crushed / grains seen.
+    // Per-bin crushing probability against I_d over the loading: the grains that crushed over
+    // the grains that were there, each state weighted by the bin's count at the state before.
     let s: Vec<Series> = runs
         .iter()
         .enumerate()
         .map(|(k, c)| {
-            let mut per_bin: Vec<(f64, f64, f64)> = Vec::new(); // (I_d mid, crushed, count)
+            let mut per_bin: Vec<(f64, f64, f64)> = Vec::new(); // (I_d mid, crushed, at risk)
             for v in &c.seeds {
-                for r in v.stats.iter().filter(|r| r.stage > 0) {
-                    let mid = (r.i_d_low * r.i_d_high).sqrt();
-                    let e = match per_bin.iter_mut().find(|b| b.0 == mid) {
-                        Some(e) => e,
-                        None => {
-                            per_bin.push((mid, 0.0, 0.0));
-                            per_bin.last_mut().expect("just pushed")
+                let loading = &v.rows[..first_unloading(v.rows)];
+                let states = stat_states(v.stats);
+                for w in states.windows(2) {
+                    let (prev, now) = (w[0], w[1]);
+                    if !loading.iter().any(|r| (r.stage, r.step) == (now.0, now.1)) {
+                        continue;
+                    }
+                    for r in v
+                        .stats
+                        .iter()
+                        .filter(|r| (r.stage, r.step) == (now.0, now.1))
+                    {
+                        let at_risk = v
+                            .stats
+                            .iter()
+                            .find(|q| {
+                                (q.stage, q.step) == (prev.0, prev.1) && q.i_d_low == r.i_d_low
+                            })
+                            .map_or(0.0, |q| q.count as f64);
+                        if at_risk == 0.0 {
+                            continue;
                         }
-                    };
-                    e.1 += r.p_crush;
-                    e.2 += 1.0;
+                        let mid = (r.i_d_low * r.i_d_high).sqrt();
+                        match per_bin.iter_mut().find(|b| b.0 == mid) {
+                            Some(e) => {
+                                e.1 += r.p_crush * at_risk;
+                                e.2 += at_risk;
+                            }
+                            None => per_bin.push((mid, r.p_crush * at_risk, at_risk)),
+                        }
+                    }
                 }
             }
             per_bin.sort_by(|a, b| a.0.total_cmp(&b.0));
             colored(
                 series(
                     c.label.clone(),
-                    per_bin
-                        .into_iter()
-                        .filter(|b| b.2 > 0.0)
-                        .map(|b| (b.0, b.1 / b.2))
-                        .collect(),
+                    per_bin.into_iter().map(|b| (b.0, b.1 / b.2)).collect(),
                     SeriesStyle::LinePoints,
                 ),
                 palette(k),
             )
         })
         .collect();
-    emit(
+    sink.emit(
         "compare_crushing_probability",
         Figure {
-            title: "Mean crushing probability per state against I_d".into(),
+            title:
+                "Crushing probability per state against I_d (loading, weighted by grains at risk)"
+                    .into(),
             x: axis("diameter index I_d = d / d50", true),
-            y: axis("fraction of the bin crushed per state", false),
+            y: axis("fraction of the bin's grains crushed per state", false),
             series: s,
             bands: Vec::new(),
         },
     )?;
-    Ok(out)
+    Ok(sink.files)
 }
 
 /// The grading at the largest loading stress.

@@ -8,7 +8,7 @@ use super::vtk;
 use crate::analysis::breakage::{crushed_fraction, percent_passing, sieve_series};
 use crate::analysis::results::{GradingState, derive_compression_columns};
 use crate::analysis::stress::particle_stresses;
-use crate::analysis::tables::CompressionRow;
+use crate::analysis::tables::{CompressionRow, HistogramRow, StatsRow};
 use crate::protocol::oedometer::StageProgress;
 use crate::protocol::{Observer, OedometerTest, Record};
 use anyhow::Context;
@@ -19,21 +19,10 @@ pub const ENERGY_COLUMNS: &str = "stage,step,boundary_work_j,gravity_work_j,elas
 
 /// Columns of `crush_events.csv`.
 pub const EVENT_COLUMNS: &str = "stage,step,sigma_v_pa,parent_id,generation,x_m,y_m,z_m,diameter_m,tensile_stress_pa,strength_pa,hazard,f,i_d,n_fragments,fragment_ids,pattern,parent_elastic_j,kinetic_change_j,mass_lost_kg";
-/// Columns of `particle_stats.csv`.
+/// Columns of `particle_stats.csv` (the fields of [`StatsRow`]).
 pub const STATS_COLUMNS: &str = "stage,step,sigma_v_pa,i_d_low,i_d_high,count,n_rattlers,coordination_mean,contact_force_mean_n,f_mean,f_p10,f_p50,f_p90,fit,fit_param1,fit_param2,hazard_sum,weight_sum,carried,p_crush";
-/// Columns of `f_histograms.csv`.
+/// Columns of `f_histograms.csv` (the fields of [`HistogramRow`]).
 pub const HISTOGRAM_COLUMNS: &str = "stage,step,sigma_v_pa,i_d_low,i_d_high,f_low,f_high,count";
-
-/// Writes a CSV of pre-formatted rows atomically.
-fn write_rows(path: &Path, header: &str, rows: &[String]) -> std::io::Result<()> {
-    write_atomic(path, |w| {
-        writeln!(w, "{header}")?;
-        for r in rows {
-            writeln!(w, "{r}")?;
-        }
-        Ok(())
-    })
-}
 
 /// What the writer of a run folder has accumulated (part of the checkpoint).
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
@@ -42,8 +31,8 @@ pub struct OutputState {
     rows: Vec<CompressionRow>,
     gradings: Vec<GradingState>,
     sieves: Vec<f64>,
-    stats_rows: Vec<String>,
-    histogram_rows: Vec<String>,
+    stats_rows: Vec<StatsRow>,
+    histogram_rows: Vec<HistogramRow>,
     vtk_entries: Vec<(f64, String)>,
     contact_entries: Vec<(f64, String)>,
     /// Wall time of the earlier sessions of a resumed run, s.
@@ -118,35 +107,50 @@ impl RunOutput {
     }
 
     fn write_crushing_tables(&mut self, t: &OedometerTest, rec: &Record) -> std::io::Result<()> {
-        let head = format!("{},{},{:e}", rec.stage, rec.step, rec.state.sigma_v_pa);
+        let (stage, step, sigma_v_pa) = (rec.stage, rec.step, rec.state.sigma_v_pa);
+        let edges = crate::crushing::f_histogram_edges();
         for b in &t.last_statistics {
-            let (name, p1, p2) = b
-                .fit
-                .map(|f| f.columns())
-                .unwrap_or(("", f64::NAN, f64::NAN));
-            self.state.stats_rows.push(format!(
-                "{head},{:.6e},{:.6e},{},{},{:.4},{:.6e},{:.6},{:.6},{:.6},{:.6},{},{:.6},{:.6},{:.6e},{:.6e},{:.6e},{:.6}",
-                b.i_d_low, b.i_d_high, b.count, b.n_rattlers, b.coordination_mean, b.contact_force_mean_n, b.f_mean, b.f_p10, b.f_p50, b.f_p90, name, p1, p2, b.hazard_sum, b.weight_sum, b.carried, b.p_crush
-            ));
-            let edges = crate::crushing::f_histogram_edges();
-            for (k, &c) in b.f_histogram.iter().enumerate() {
-                if c > 0 {
-                    let lo = if k == 0 { 0.0 } else { edges[k - 1] };
-                    self.state.histogram_rows.push(format!(
-                        "{head},{:.6e},{:.6e},{lo:.4},{:.4},{c}",
-                        b.i_d_low, b.i_d_high, edges[k]
-                    ));
+            let fit = b.fit.map(|f| f.columns());
+            self.state.stats_rows.push(StatsRow {
+                stage,
+                step,
+                sigma_v_pa,
+                i_d_low: b.i_d_low,
+                i_d_high: b.i_d_high,
+                count: b.count,
+                n_rattlers: b.n_rattlers,
+                coordination_mean: b.coordination_mean,
+                contact_force_mean_n: b.contact_force_mean_n,
+                f_mean: b.f_mean,
+                f_p10: b.f_p10,
+                f_p50: b.f_p50,
+                f_p90: b.f_p90,
+                fit: fit.map_or(String::new(), |f| f.0.to_string()),
+                fit_param1: fit.map(|f| f.1),
+                fit_param2: fit.map(|f| f.2),
+                hazard_sum: b.hazard_sum,
+                weight_sum: b.weight_sum,
+                carried: b.carried,
+                p_crush: b.p_crush,
+            });
+            for (k, &count) in b.f_histogram.iter().enumerate() {
+                if count > 0 {
+                    self.state.histogram_rows.push(HistogramRow {
+                        stage,
+                        step,
+                        sigma_v_pa,
+                        i_d_low: b.i_d_low,
+                        i_d_high: b.i_d_high,
+                        f_low: if k == 0 { 0.0 } else { edges[k - 1] },
+                        f_high: edges[k],
+                        count,
+                    });
                 }
             }
         }
-        write_rows(
-            &self.dir.join("particle_stats.csv"),
-            STATS_COLUMNS,
-            &self.state.stats_rows,
-        )?;
-        write_rows(
+        super::tables::write_rows(&self.dir.join("particle_stats.csv"), &self.state.stats_rows)?;
+        super::tables::write_rows(
             &self.dir.join("f_histograms.csv"),
-            HISTOGRAM_COLUMNS,
             &self.state.histogram_rows,
         )?;
         write_atomic(&self.dir.join("crush_events.csv"), |w| {

@@ -19,20 +19,8 @@ pub struct TableError {
 /// Reads a CSV whose header holds at least `columns`; returns each row's values in that order.
 /// Every value must be a finite number.
 pub fn read_numeric_csv(path: &Path, columns: &[&str]) -> Result<Vec<Vec<f64>>, TableError> {
-    let file = path.display().to_string();
-    let err = |line: u64, message: String| TableError {
-        file: file.clone(),
-        line,
-        message,
-    };
-    let mut rdr = csv::ReaderBuilder::new()
-        .trim(csv::Trim::All)
-        .from_path(path)
-        .map_err(|e| err(0, format!("cannot open: {e}")))?;
-    let header = rdr
-        .headers()
-        .map_err(|e| err(1, format!("bad header: {e}")))?
-        .clone();
+    let err = |line: u64, message: String| super::tables::table_error(path, line, message);
+    let (mut rdr, header) = super::tables::open(path)?;
     let idx: Vec<usize> = columns
         .iter()
         .map(|c| {

@@ -174,7 +174,7 @@ const HEIGHT: u32 = 700;
 const FONT: &str = "sans-serif";
 
 /// Matplotlib's "tab10": distinct, colour-blind friendlier than pure RGB.
-const PALETTE: [(u8, u8, u8); 10] = [
+pub const PALETTE: [(u8, u8, u8); 10] = [
     (31, 119, 180),
     (255, 127, 14),
     (44, 160, 44),

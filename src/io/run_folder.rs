@@ -121,11 +121,18 @@ pub fn run_prediction(
     histograms: &[HistogramRow],
     initial: &GradingState,
 ) -> anyhow::Result<Prediction> {
-    // Tables of older runs may hold 100.00000000000001 % (rounding of the mass sums).
+    // Tables of older runs may hold 99.99999999999999 % or 100.00000000000001 % at the top
+    // (rounding of the mass sums): that is 100.
     let passing = initial
         .percent_passing
         .iter()
-        .map(|p| p.clamp(0.0, 100.0))
+        .map(|&p| {
+            if (p - 100.0).abs() < 1e-9 {
+                100.0
+            } else {
+                p.clamp(0.0, 100.0)
+            }
+        })
         .collect();
     let curve = GradingCurve::new(initial.sieve_m.clone(), passing)
         .map_err(|e| anyhow::anyhow!("initial grading: {e}"))?;

@@ -16,20 +16,8 @@ pub fn read_rows<T: DeserializeOwned>(
     path: &Path,
     check: impl Fn(&T) -> Result<(), String>,
 ) -> Result<Vec<T>, TableError> {
-    let file = path.display().to_string();
-    let err = |line: u64, message: String| TableError {
-        file: file.clone(),
-        line,
-        message,
-    };
-    let mut rdr = csv::ReaderBuilder::new()
-        .trim(csv::Trim::All)
-        .from_path(path)
-        .map_err(|e| err(0, format!("cannot open: {e}")))?;
-    let header = rdr
-        .headers()
-        .map_err(|e| err(1, format!("bad header: {e}")))?
-        .clone();
+    let err = |line: u64, message: String| table_error(path, line, message);
+    let (mut rdr, header) = open(path)?;
     let mut out = Vec::new();
     for rec in rdr.records() {
         let rec = rec.map_err(|e| err(e.position().map_or(0, |p| p.line()), e.to_string()))?;
@@ -59,6 +47,28 @@ pub fn read_rows<T: DeserializeOwned>(
         return Err(err(0, "no data rows".into()));
     }
     Ok(out)
+}
+
+/// An error of the table at `path`.
+pub fn table_error(path: &Path, line: u64, message: String) -> TableError {
+    TableError {
+        file: path.display().to_string(),
+        line,
+        message,
+    }
+}
+
+/// Opens a CSV table (fields trimmed) and reads its header.
+pub fn open(path: &Path) -> Result<(csv::Reader<std::fs::File>, csv::StringRecord), TableError> {
+    let mut rdr = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_path(path)
+        .map_err(|e| table_error(path, 0, format!("cannot open: {e}")))?;
+    let header = rdr
+        .headers()
+        .map_err(|e| table_error(path, 1, format!("bad header: {e}")))?
+        .clone();
+    Ok((rdr, header))
 }
 
 fn header_text(h: &csv::StringRecord) -> String {
@@ -94,7 +104,33 @@ pub fn finite(values: &[(&str, f64)]) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::analysis::tables::{CompressionRow, LabPoint};
+    use crate::analysis::tables::{CompressionRow, HistogramRow, LabPoint, StatsRow};
+
+    /// The header serde writes is the documented one.
+    #[test]
+    fn statistics_headers_are_the_documented_columns() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("s.csv");
+        let s = "stage,step,sigma_v_pa,i_d_low,i_d_high,count,n_rattlers,coordination_mean,contact_force_mean_n,f_mean,f_p10,f_p50,f_p90,fit,fit_param1,fit_param2,hazard_sum,weight_sum,carried,p_crush\n1,2,3,4,5,6,7,8,9,10,11,12,13,gamma,1,2,0,0,0,0\n";
+        std::fs::write(&p, s).unwrap();
+        let rows: Vec<StatsRow> = read_rows(&p, |_| Ok(())).unwrap();
+        write_rows(&p, &rows).unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert_eq!(
+            text.lines().next().unwrap(),
+            crate::io::output::STATS_COLUMNS
+        );
+        let h = "stage,step,sigma_v_pa,i_d_low,i_d_high,f_low,f_high,count\n1,2,3,4,5,0.1,inf,3\n";
+        std::fs::write(&p, h).unwrap();
+        let rows: Vec<HistogramRow> = read_rows(&p, |_| Ok(())).unwrap();
+        assert_eq!(rows[0].f_high, f64::INFINITY);
+        write_rows(&p, &rows).unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert_eq!(
+            text.lines().next().unwrap(),
+            crate::io::output::HISTOGRAM_COLUMNS
+        );
+    }
 
     #[test]
     fn rows_round_trip_to_the_bit_and_errors_name_line_and_column() {

@@ -342,11 +342,14 @@ pub fn run_stage(
         w.walls[TOP].velocity = DVec3::new(0.0, 0.0, vz);
         w.step()?;
         steps += 1;
+        // Grains replaced at this step have no contacts until the next force evaluation:
+        // no equilibrium check (nor record) may see that state.
+        let mut replaced_now = false;
         if ctl.crush_interval > 0 && steps.is_multiple_of(ctl.crush_interval) {
             let sigma_v = measure(w, cell, solid_volume).sigma_v_pa;
-            crush(w, sigma_v, false);
+            replaced_now = crush(w, sigma_v, false) > 0;
         }
-        if steps.is_multiple_of(ctl.check_interval) {
+        if steps.is_multiple_of(ctl.check_interval) && !replaced_now {
             let state = measure(w, cell, solid_volume);
             check_inside(w, cell)?;
             check_faults(w, ctl.max_overlap_ratio)?;

@@ -21,7 +21,7 @@ use std::path::Path;
 pub fn read_config(path: &Path) -> Result<Config, ConfigReadError> {
     let text = std::fs::read_to_string(path).map_err(|source| ConfigReadError::Io {
         path: path.display().to_string(),
-        source,
+        cause: source,
     })?;
     let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
     Config::from_toml(&text, &path.display().to_string(), &base)

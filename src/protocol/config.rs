@@ -480,12 +480,12 @@ pub struct Config {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigReadError {
     /// The file could not be read.
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read {path}: {cause}")]
     Io {
         /// File.
         path: String,
         /// Cause.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// TOML syntax, a wrong type or an unknown key (the message names line and key).
     #[error("{path}: {message}")]
@@ -496,12 +496,12 @@ pub enum ConfigReadError {
         message: String,
     },
     /// A value out of range.
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Invalid {
         /// File.
         path: String,
         /// Which value.
-        source: ConfigError,
+        cause: ConfigError,
     },
 }
 
@@ -515,7 +515,7 @@ impl Config {
         c.base_dir = base_dir.to_path_buf();
         c.validate().map_err(|source| ConfigReadError::Invalid {
             path: origin.into(),
-            source,
+            cause: source,
         })?;
         Ok(c)
     }

@@ -233,8 +233,8 @@ fn a_run_made_unstable_stops_with_the_fault_a_good_checkpoint_and_a_snapshot() {
     let good_step = ck.test.world.step;
     checkpoint::write(&dir, &ck.cursor, &ck.test, &ck.output).unwrap();
     let out = grainbreak(&["resume", dir.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(
         err.contains("time step") && err.contains("particle") && err.contains("step"),
         "{err}"

@@ -103,7 +103,13 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
                     for dx in -1..=1 {
                         for dy in -1..=1 {
                             for dz in -1..=1 {
-                                let q = [c[0] + dx, c[1] + dy, c[2] + dz];
+                                // Wrapping: a blown-up position saturates its cell at
+                                // i64::MAX; the step's fault check reports it, this must not.
+                                let q = [
+                                    c[0].wrapping_add(dx),
+                                    c[1].wrapping_add(dy),
+                                    c[2].wrapping_add(dz),
+                                ];
                                 let h = hash(q, level.mask);
                                 let (a, b) = (level.start[h] as usize, level.start[h + 1] as usize);
                                 for &j in &level.items[a..b] {

@@ -77,11 +77,10 @@ fn steps_of(dir: &Path) -> (Vec<u64>, Vec<u64>) {
     (col("compression.csv"), col("crush_events.csv"))
 }
 
-#[test]
-fn stopped_anywhere_and_resumed_the_run_is_bit_identical() {
-    let tmp = tempfile::tempdir().unwrap();
-    let cfg = config(tmp.path());
-    let whole = tmp.path().join("whole");
+/// The short crushing run's config and the folder of the run done in one go.
+fn reference_run(tmp: &Path) -> (PathBuf, PathBuf) {
+    let cfg = config(tmp);
+    let whole = tmp.join("whole");
     ok(&[
         "run",
         cfg.to_str().unwrap(),
@@ -90,6 +89,13 @@ fn stopped_anywhere_and_resumed_the_run_is_bit_identical() {
         "--threads",
         "2",
     ]);
+    (cfg, whole)
+}
+
+#[test]
+fn stopped_anywhere_and_resumed_the_run_is_bit_identical() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (cfg, whole) = reference_run(tmp.path());
     let (records, events) = steps_of(&whole);
     assert!(
         events.len() > 10,
@@ -169,14 +175,7 @@ fn assert_tables_complete(dir: &Path) {
 #[test]
 fn killed_or_interrupted_runs_leave_complete_files_and_resume_identically() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = config(tmp.path());
-    let whole = tmp.path().join("whole");
-    ok(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--out",
-        whole.to_str().unwrap(),
-    ]);
+    let (cfg, whole) = reference_run(tmp.path());
 
     for (name, signal) in [("killed", "KILL"), ("interrupted", "INT")] {
         let dir = tmp.path().join(name);

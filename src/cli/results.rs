@@ -165,7 +165,9 @@ pub fn compare(
 }
 
 /// `grainbreak study FOLDER --out SDIR`: every `*.toml` of the folder, each with `seeds` seeds,
-/// run as separate processes (`jobs` at a time, one thread each), then compared.
+/// run as separate processes (`jobs` at a time, one thread each), then compared. Restarted, it
+/// keeps the finished runs, resumes the stopped ones from their checkpoints and starts the rest
+/// again.
 pub fn study(
     folder: &Path,
     out: &Path,
@@ -234,13 +236,20 @@ pub fn study(
                         let _ = std::fs::create_dir_all(parent);
                     }
                     let log = std::fs::File::create(dir.with_extension("log"));
-                    let status = std::process::Command::new(&exe)
-                        .arg("run")
-                        .arg(cfg)
-                        .arg("--out")
-                        .arg(dir)
-                        .arg("--seed")
-                        .arg(seed.to_string())
+                    let mut cmd = std::process::Command::new(&exe);
+                    if dir.join(crate::io::checkpoint::FILE).exists() {
+                        // A run of an interrupted study: continue it.
+                        cmd.arg("resume").arg(dir);
+                    } else {
+                        cmd.arg("run")
+                            .arg(cfg)
+                            .arg("--out")
+                            .arg(dir)
+                            .arg("--seed")
+                            .arg(seed.to_string())
+                            .arg("--overwrite");
+                    }
+                    let status = cmd
                         .arg("--threads")
                         .arg("1")
                         .stdout(std::process::Stdio::null())

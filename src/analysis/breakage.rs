@@ -7,8 +7,8 @@
 //! exactly on that reading, so two curves need not share sieves. docs/analysis.md gives the
 //! definitions, conventions and references. Pure functions: no I/O, no simulation state.
 
-use super::compression::fit_line;
 use super::grading::{GradingCurve, passing_of_spheres};
+use super::statistics::fit_line;
 
 /// Standard sieve apertures, m: the ASTM E11 series, whose sizes are those of ISO 3310-1
 /// (ISO 565 R20/3 principal sizes with the R40/3 supplementary ones), from 20 µm to 125 mm.

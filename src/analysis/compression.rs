@@ -8,6 +8,8 @@
 //! points, at least [`MIN_SMOOTHING_DECADES`]). That curve and its derivatives have closed
 //! forms, so nothing depends on a grid. docs/analysis.md gives the rules and their reasons.
 
+use super::statistics::fit_line;
+
 /// Smallest Gaussian width of the smoothed curve, decades of `σ_v`: densely recorded DEM
 /// curves are noisy, and the curvature of noise is large.
 pub const MIN_SMOOTHING_DECADES: f64 = 0.1;
@@ -49,45 +51,6 @@ pub struct CompressionAnalysis {
     pub k0_after_yield: Option<f64>,
     /// Mean `K₀` of the unloading states (the maximum-stress state not included).
     pub k0_unloading: Option<f64>,
-}
-
-/// A least-squares straight line `y = slope x + intercept`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct LineFit {
-    /// Slope.
-    pub slope: f64,
-    /// Intercept.
-    pub intercept: f64,
-    /// Coefficient of determination (1 when `y` is constant).
-    pub r_squared: f64,
-}
-
-/// Ordinary least squares of `y` on `x`; `None` with fewer than 2 points or all `x` equal.
-pub fn fit_line(x: &[f64], y: &[f64]) -> Option<LineFit> {
-    let n = x.len().min(y.len());
-    if n < 2 {
-        return None;
-    }
-    let (mx, my) = (
-        x[..n].iter().sum::<f64>() / n as f64,
-        y[..n].iter().sum::<f64>() / n as f64,
-    );
-    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
-    for (a, b) in x[..n].iter().zip(&y[..n]) {
-        sxx += (a - mx) * (a - mx);
-        sxy += (a - mx) * (b - my);
-        syy += (b - my) * (b - my);
-    }
-    if sxx <= 0.0 {
-        return None;
-    }
-    let slope = sxy / sxx;
-    let ss_res = (syy - slope * sxy).max(0.0);
-    Some(LineFit {
-        slope,
-        intercept: my - slope * mx,
-        r_squared: if syy > 0.0 { 1.0 - ss_res / syy } else { 1.0 },
-    })
 }
 
 fn normal_pdf(z: f64) -> f64 {

@@ -93,6 +93,45 @@ pub fn best_fit(x: &[f64]) -> Option<Fit> {
     })
 }
 
+/// A least-squares straight line `y = slope x + intercept`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LineFit {
+    /// Slope.
+    pub slope: f64,
+    /// Intercept.
+    pub intercept: f64,
+    /// Coefficient of determination (1 when `y` is constant).
+    pub r_squared: f64,
+}
+
+/// Ordinary least squares of `y` on `x`; `None` with fewer than 2 points or all `x` equal.
+pub fn fit_line(x: &[f64], y: &[f64]) -> Option<LineFit> {
+    let n = x.len().min(y.len());
+    if n < 2 {
+        return None;
+    }
+    let (mx, my) = (
+        x[..n].iter().sum::<f64>() / n as f64,
+        y[..n].iter().sum::<f64>() / n as f64,
+    );
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for (a, b) in x[..n].iter().zip(&y[..n]) {
+        sxx += (a - mx) * (a - mx);
+        sxy += (a - mx) * (b - my);
+        syy += (b - my) * (b - my);
+    }
+    if sxx <= 0.0 {
+        return None;
+    }
+    let slope = sxy / sxx;
+    let ss_res = (syy - slope * sxy).max(0.0);
+    Some(LineFit {
+        slope,
+        intercept: my - slope * mx,
+        r_squared: if syy > 0.0 { 1.0 - ss_res / syy } else { 1.0 },
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -2,8 +2,9 @@
 //! tables and drawn with [`super::plot`]. Stresses are shown in MPa, sizes in mm.
 
 use super::plot::{Axis, Band, Figure, PALETTE, Series, SeriesStyle, write_figure};
-use crate::analysis::compression::{CompressionAnalysis, fit_line};
+use crate::analysis::compression::CompressionAnalysis;
 use crate::analysis::results::{GradingState, first_unloading};
+use crate::analysis::statistics::fit_line;
 use crate::analysis::tables::{CompressionRow, HistogramRow, PredictionRow, StatsRow};
 use std::path::{Path, PathBuf};
 

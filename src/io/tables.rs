@@ -26,8 +26,8 @@ pub fn read_rows<T: DeserializeOwned>(
             let column = match e.kind() {
                 csv::ErrorKind::Deserialize { err, .. } => err
                     .field()
-                    .and_then(|k| header.get(k as usize))
-                    .map(|c| format!("column `{c}`: "))
+                    .and_then(|k| Some((header.get(k as usize)?, rec.get(k as usize)?)))
+                    .map(|(c, v)| format!("column `{c}`, value `{v}`: "))
                     .unwrap_or_default(),
                 _ => String::new(),
             };

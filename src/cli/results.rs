@@ -1,7 +1,7 @@
 //! The `analyze`, `predict`, `compare` and `study` subcommands: results of finished runs.
 
 use super::Failure;
-use crate::analysis::breakage::{percent_passing, sieve_series};
+use crate::analysis::breakage::percent_passing;
 use crate::analysis::results::{GradingState, grading_states};
 use crate::analysis::tables::{GradingRow, HistogramRow, StatsRow};
 use crate::io::compare::{compare as write_comparison, read_entry, read_lab};
@@ -67,7 +67,7 @@ pub fn predict(config: Option<PathBuf>, stats: &Path, out: &Path) -> Result<(), 
             curve.sieve_m[0],
             *curve.sieve_m.last().unwrap_or(&curve.sieve_m[0]),
         );
-        let sieves = sieve_series(lo.min(cfg.crushing.d_min_m / 3.0), hi);
+        let sieves = cfg.analysis.sieves(lo, hi, cfg.crushing.d_min_m);
         let d = curve.sample_diameters(20_000, &mut crate::math::stream(cfg.solver.seed, 0, 0));
         (
             GradingState {

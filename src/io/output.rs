@@ -5,7 +5,7 @@
 use super::atomic::{write_atomic, write_bytes_atomic};
 use super::run_folder::breakage_settings;
 use super::vtk;
-use crate::analysis::breakage::{crushed_fraction, percent_passing, sieve_series};
+use crate::analysis::breakage::{crushed_fraction, percent_passing};
 use crate::analysis::results::{GradingState, derive_compression_columns};
 use crate::analysis::stress::particle_stresses;
 use crate::analysis::tables::{CompressionRow, HistogramRow, StatsRow};
@@ -197,8 +197,7 @@ impl RunOutput {
             let (lo, hi) = d
                 .iter()
                 .fold((f64::INFINITY, 0.0f64), |(a, b), &x| (a.min(x), b.max(x)));
-            let lower = c.analysis.lower_size_m(c.crushing.d_min_m);
-            self.state.sieves = sieve_series(lo.min(lower).min(c.crushing.d_min_m / 3.0), hi);
+            self.state.sieves = c.analysis.sieves(lo, hi, c.crushing.d_min_m);
         }
         let lost_kg = t.crusher.mass_lost_kg;
         let lost_volume = lost_kg / c.material.density_kg_m3;

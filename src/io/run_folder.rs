@@ -16,7 +16,6 @@ use crate::analysis::results::{
 };
 use crate::analysis::tables::{CompressionRow, GradingRow, HistogramRow, PredictionRow, StatsRow};
 use crate::crushing::criterion::Criterion;
-use crate::crushing::strength::WeibullStrength;
 use crate::protocol::config::Config;
 use anyhow::Context;
 use std::path::{Path, PathBuf};
@@ -45,18 +44,6 @@ fn read_optional<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<
         return Ok(Vec::new());
     }
     Ok(read_rows(path, |_| Ok(()))?)
-}
-
-/// The strength a config describes.
-pub fn strength_of(c: &Config) -> WeibullStrength {
-    let k = &c.crushing;
-    WeibullStrength {
-        modulus: k.weibull_modulus,
-        sigma_ref_pa: k.sigma_ref_pa,
-        d_ref_m: k.d_ref_m,
-        size_exponent: k.resolved_size_exponent(),
-        d_min_m: k.d_min_m,
-    }
 }
 
 /// The breakage settings a config describes.
@@ -138,7 +125,7 @@ pub fn run_prediction(
         .map_err(|e| anyhow::anyhow!("initial grading: {e}"))?;
     Ok(predict(
         &recorded_states(histograms, stats),
-        &strength_of(config),
+        &config.crushing.strength(),
         config.crushing.pattern,
         &InitialGrading::Curve(curve),
         &config.analysis.prediction,

@@ -391,6 +391,17 @@ impl Default for CrushingConfig {
 }
 
 impl CrushingConfig {
+    /// The Weibull strength these keys describe.
+    pub fn strength(&self) -> crate::crushing::strength::WeibullStrength {
+        crate::crushing::strength::WeibullStrength {
+            modulus: self.weibull_modulus,
+            sigma_ref_pa: self.sigma_ref_pa,
+            d_ref_m: self.d_ref_m,
+            size_exponent: self.resolved_size_exponent(),
+            d_min_m: self.d_min_m,
+        }
+    }
+
     /// `b`, with its default `3/m` resolved.
     pub fn resolved_size_exponent(&self) -> f64 {
         self.size_exponent.unwrap_or(3.0 / self.weibull_modulus)
@@ -442,6 +453,16 @@ impl Default for AnalysisConfig {
 }
 
 impl AnalysisConfig {
+    /// The sieves of a run whose grains span `d_lo..d_hi` (m): from below the finest fragment
+    /// the comminution limit allows (apollonian's `d_min/3`) and the breakage indices' lower
+    /// size, to above the largest grain.
+    pub fn sieves(&self, d_lo: f64, d_hi: f64, d_min_m: f64) -> Vec<f64> {
+        crate::analysis::breakage::sieve_series(
+            d_lo.min(self.lower_size_m(d_min_m)).min(d_min_m / 3.0),
+            d_hi,
+        )
+    }
+
     /// The lower size of the breakage indices, m: the cut-off or the comminution limit
     /// `d_min_m`, whichever is larger.
     pub fn lower_size_m(&self, d_min_m: f64) -> f64 {

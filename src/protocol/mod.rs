@@ -10,7 +10,6 @@ pub mod single_particle;
 
 use crate::analysis::grading::{GradingCurve, d50_of_spheres};
 use crate::crushing::criterion::Criterion;
-use crate::crushing::strength::WeibullStrength;
 use crate::crushing::{BinStatistics, Crusher, CrushingParameters, DiameterBins};
 use crate::dem::materials::{ContactModel, Material, PairParameters};
 use crate::dem::{ParticleSet, World};
@@ -190,13 +189,7 @@ pub fn crushing_parameters(
         criterion: k.criterion,
         measure: k.tensile_measure,
         pattern: k.pattern,
-        strength: WeibullStrength {
-            modulus: k.weibull_modulus,
-            sigma_ref_pa: k.sigma_ref_pa,
-            d_ref_m: k.d_ref_m,
-            size_exponent: k.resolved_size_exponent(),
-            d_min_m: k.d_min_m,
-        },
+        strength: k.strength(),
         max_per_check: k.max_per_check,
         sibling_decay_steps: k.sibling_decay_steps,
         sibling_force_cap: k.sibling_force_cap,

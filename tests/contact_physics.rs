@@ -582,7 +582,7 @@ fn incline(theta: f64, mu: f64, locked: bool, tilted_plane: bool) -> InclineRun 
         t.push(w.time);
         x.push((p.pos[0] - x0).dot(s));
         slip.push((p.vel[0] + p.omega[0].cross(-n * arm)).dot(s));
-        let f = w.wall_force[0];
+        let f = w.wall_contacts.force(0, 0);
         let fnorm = f.dot(n);
         assert!(fnorm > 0.0, "the sphere stays on the plane");
         coulomb_ratio = coulomb_ratio.max((f - n * fnorm).length() / (mu * fnorm));
@@ -855,7 +855,7 @@ fn damped_oblique_impact_respects_coulomb() {
     let mut worst = 0.0f64;
     for _ in 0..300 {
         w.step().expect("finite");
-        let f = w.wall_force[0];
+        let f = w.wall_contacts.force(0, 0);
         if f.z > 0.0 {
             worst = worst.max(DVec3::new(f.x, f.y, 0.0).length() / (mu * f.z));
         }

@@ -77,8 +77,8 @@ fn tensile_measures_of_a_squeezed_sphere_equal_f_over_d2() {
             skin: 1e-4,
         },
     );
-    let f = w.wall_force[1].z.abs();
-    assert!(f > 0.0 && (w.wall_force[0].z - f).abs() < 1e-9 * f);
+    let f = w.wall_contacts.force(0, 1).z.abs();
+    assert!(f > 0.0 && (w.wall_contacts.force(0, 0).z - f).abs() < 1e-9 * f);
     let st = particle_stress_states(&w)[0];
     let d = 2.0 * r;
     for m in [

@@ -35,7 +35,6 @@ pub struct ParticleStressState {
 pub fn particle_stress_states(w: &World) -> Vec<ParticleStressState> {
     let p = &w.particles;
     let c = &w.contacts;
-    let nw = w.walls.len();
     (0..p.len())
         .into_par_iter()
         .map(|k| {
@@ -58,12 +57,12 @@ pub fn particle_stress_states(w: &World) -> Vec<ParticleStressState> {
                 fmax = fmax.max(c.normal_force[pair]);
                 fsum += c.normal_force[pair];
             }
-            for (wi, wall) in w.walls.iter().enumerate() {
-                let f = w.wall_force[k * nw + wi];
+            for c in w.wall_contacts.of(k) {
+                let f = c.force;
                 if f == DVec3::ZERO {
                     continue;
                 }
-                let (normal, dist) = wall.normal_and_distance(p.pos[k]);
+                let (normal, dist) = w.walls[c.wall as usize].normal_and_distance(p.pos[k]);
                 let overlap = p.radius[k] - dist;
                 s += Sym3::sym_outer(-normal * (p.radius[k] - 0.5 * overlap), f);
                 n += 1;
@@ -100,15 +99,12 @@ pub fn volume_averaged_stress(w: &World, stresses: &[Sym3], volume: f64) -> Sym3
 
 /// Sum of the inward radial force magnitudes that wall `wall` (a ring) exerts on the grains, N.
 pub fn ring_radial_force(w: &World, wall: usize) -> f64 {
-    let nw = w.walls.len();
-    (0..w.particles.len())
-        .map(|k| {
-            let f = w.wall_force[k * nw + wall];
-            if f == DVec3::ZERO {
-                0.0
-            } else {
-                f.dot(w.walls[wall].normal_and_distance(w.particles.pos[k]).0)
-            }
+    w.wall_contacts
+        .iter()
+        .filter(|c| c.wall as usize == wall && c.force != DVec3::ZERO)
+        .map(|c| {
+            let x = w.particles.pos[c.particle as usize];
+            c.force.dot(w.walls[wall].normal_and_distance(x).0)
         })
         .sum()
 }

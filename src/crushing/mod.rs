@@ -673,12 +673,11 @@ fn pair_energy(w: &World, pair: usize) -> f64 {
 /// Elastic energy of particle `k`'s wall contacts, J.
 fn wall_energy(w: &World, k: usize) -> f64 {
     let p = &w.particles;
-    let nw = w.walls.len();
-    w.walls
+    w.wall_contacts
+        .of(k)
         .iter()
-        .enumerate()
-        .map(|(wi, wall)| {
-            let h = &w.wall_history[k * nw + wi];
+        .map(|c| {
+            let (h, wall) = (&c.history, &w.walls[c.wall as usize]);
             let (_, dist) = wall.normal_and_distance(p.pos[k]);
             crate::dem::contact::law::normal_energy(
                 &wall.params,

@@ -5,7 +5,7 @@ use crate::dem::contact::{ContactSet, PairTotals};
 use crate::dem::integrator::{kick, kick_drift, local_damping};
 use crate::dem::materials::PairParameters;
 use crate::dem::particles::{ParticleHandle, ParticleSet};
-use crate::dem::walls::{Wall, wall_contact};
+use crate::dem::walls::{Wall, WallContact, WallContacts, wall_contact};
 use crate::math::{DVec3, Sym3};
 use rayon::prelude::*;
 use std::time::{Duration, Instant};
@@ -134,19 +134,20 @@ struct GatherContext<'a> {
 
 impl GatherContext<'_> {
     /// Net force and torque on the particles of chunk `c` (pairs, walls, gravity, local
-    /// damping), written to `force` and `torque`; wall contacts update `whist` and `wforce`
-    /// (`k * walls + w`, empty without walls) and `touching`. Returns the chunk's sums.
+    /// damping), written to `force` and `torque`. The chunk's wall contacts of the last step
+    /// are `old`; this step's are pushed to `new`, in the same order (particle, then wall).
+    /// Returns the chunk's sums.
     fn gather_chunk(
         &self,
         c: usize,
         force: &mut [DVec3],
         torque: &mut [DVec3],
-        touching: &mut [u8],
-        whist: &mut [ContactHistory],
-        wforce: &mut [DVec3],
+        old: &[WallContact],
+        new: &mut Vec<WallContact>,
     ) -> ChunkSums {
-        let (p, nw) = (self.p, self.walls.len());
+        let p = self.p;
         let mut s = ChunkSums::default();
+        let mut cur = 0;
         for k in 0..force.len() {
             let i = c * PARTICLE_CHUNK + k;
             let (mut f, mut t) = self.contacts.gather(i);
@@ -157,27 +158,33 @@ impl GatherContext<'_> {
                 p.omega[i],
                 p.inertial_mass[i],
             );
-            let mut mask = touching[k];
             for (wi, (w, law)) in self.walls.iter().zip(self.laws).enumerate() {
-                let bit = 1u8 << wi;
+                // The contact's history, if it touched in the last step.
+                let mut h = ContactHistory::default();
+                if let Some(o) = old.get(cur)
+                    && o.particle as usize == i
+                    && o.wall as usize == wi
+                {
+                    h = o.history;
+                    cur += 1;
+                }
                 let (normal, dist) = w.normal_and_distance(x);
                 let overlap = r - dist;
                 if overlap <= 0.0 {
-                    // Apart: forget the contact, touching its memory only if it had one.
-                    if mask & bit != 0 {
-                        whist[k * nw + wi] = ContactHistory::default();
-                        wforce[k * nw + wi] = DVec3::ZERO;
-                        mask &= !bit;
-                    }
+                    // Apart: the contact and its history are forgotten.
                     continue;
                 }
-                mask |= bit;
                 let law = law.as_ref().expect("one law per wall");
-                let h = &mut whist[k * nw + wi];
-                let (cf, branch) = wall_contact(w, law, normal, overlap, r, v, om, mi, h, self.dt);
+                let (cf, branch) =
+                    wall_contact(w, law, normal, overlap, r, v, om, mi, &mut h, self.dt);
                 f += cf.force;
                 t += branch.cross(cf.force) + cf.rolling_torque;
-                wforce[k * nw + wi] = cf.force;
+                new.push(WallContact {
+                    particle: i as u32,
+                    wall: wi as u8,
+                    history: h,
+                    force: cf.force,
+                });
                 s.wall_force[wi] += cf.force;
                 s.wall_stiffness[wi] += cf.normal_stiffness;
                 s.wall_contacts[wi] += 1;
@@ -188,7 +195,6 @@ impl GatherContext<'_> {
                 s.wall_stiffening += cf.stiffening_work;
                 s.wall_force_sum += cf.force.length();
             }
-            touching[k] = mask;
             let fg = self.gravity * p.mass[i];
             f += fg;
             s.gravity_power += fg.dot(v);
@@ -218,10 +224,8 @@ pub struct World {
     pub pair_params: PairParameters,
     /// Integration parameters.
     pub solver: SolverParameters,
-    /// History of each particle's contact with each wall, index `i * walls.len() + w`.
-    pub wall_history: Vec<ContactHistory>,
-    /// Force of each wall on each particle in the last step, N, same indexing.
-    pub wall_force: Vec<DVec3>,
+    /// Particle–wall contacts (sparse: only touching pairs are stored).
+    pub wall_contacts: WallContacts,
     /// Net force on each particle (after local damping), N.
     pub force: Vec<DVec3>,
     /// Net torque on each particle, N m.
@@ -243,9 +247,6 @@ pub struct World {
     /// Scratch of the gather, rewritten every step.
     #[serde(skip)]
     chunk_sums: Vec<ChunkSums>,
-    /// Per particle, bit `w` set when its `wall_history`/`wall_force` entries for wall `w` may
-    /// be non-zero: particles away from every wall then cost no memory traffic for them.
-    wall_touching: Vec<u8>,
 }
 
 impl World {
@@ -258,15 +259,13 @@ impl World {
     ) -> Self {
         assert!(walls.len() <= MAX_WALLS, "at most {MAX_WALLS} walls");
         let n = particles.len();
-        let nw = walls.len();
         let mut w = World {
             particles,
             walls,
             contacts: ContactSet::new(solver.skin),
             pair_params,
             solver,
-            wall_history: vec![ContactHistory::default(); n * nw],
-            wall_force: vec![DVec3::ZERO; n * nw],
+            wall_contacts: WallContacts::new(PARTICLE_CHUNK),
             force: vec![DVec3::ZERO; n],
             torque: vec![DVec3::ZERO; n],
             step: 0,
@@ -277,7 +276,6 @@ impl World {
             reference_force_fraction: 0.0,
             list_ids: Vec::new(),
             chunk_sums: Vec::new(),
-            wall_touching: vec![u8::MAX; n],
         };
         w.update_neighbours();
         w.compute_pair_forces(0.0);
@@ -345,11 +343,8 @@ impl World {
 
     fn gather_forces(&mut self, dt: f64) -> Result<(), DemFault> {
         let n = self.particles.len();
-        let nw = self.walls.len();
         self.chunk_sums
             .resize(n.div_ceil(PARTICLE_CHUNK), ChunkSums::default());
-        // A particle whose mask is unknown may touch any wall.
-        self.wall_touching.resize(n, u8::MAX);
         let mut laws = [None; MAX_WALLS];
         for (l, w) in laws.iter_mut().zip(&self.walls) {
             *l = Some(ContactLaw::new(&w.params));
@@ -363,26 +358,16 @@ impl World {
             alpha: self.solver.local_damping,
             dt,
         };
-        let per_particle = self
-            .force
+        self.force
             .par_chunks_mut(PARTICLE_CHUNK)
             .zip(self.torque.par_chunks_mut(PARTICLE_CHUNK))
-            .zip(self.wall_touching.par_chunks_mut(PARTICLE_CHUNK))
             .zip(self.chunk_sums.par_iter_mut())
-            .enumerate();
-        if nw == 0 {
-            per_particle.for_each(|(c, (((f, t), m), s))| {
-                *s = ctx.gather_chunk(c, f, t, m, &mut [], &mut []);
+            .zip(self.wall_contacts.buffers(n))
+            .enumerate()
+            .for_each(|(c, (((f, t), s), (old, new)))| {
+                *s = ctx.gather_chunk(c, f, t, old, new);
             });
-        } else {
-            let wchunk = PARTICLE_CHUNK * nw;
-            per_particle
-                .zip(self.wall_history.par_chunks_mut(wchunk))
-                .zip(self.wall_force.par_chunks_mut(wchunk))
-                .for_each(|(((c, (((f, t), m), s)), wh), wf)| {
-                    *s = ctx.gather_chunk(c, f, t, m, wh, wf);
-                });
-        }
+        self.wall_contacts.swap();
         let mut tot = ChunkSums::default();
         for s in &self.chunk_sums {
             for w in 0..MAX_WALLS {
@@ -460,16 +445,13 @@ impl World {
     /// Removes the particles with `keep[i] == false` and appends `added` (already sized and
     /// moving); per-particle arrays follow, contact history of surviving pairs is kept by id.
     pub fn replace_particles(&mut self, keep: &[bool], added: &ParticleSet) {
-        let nw = self.walls.len();
-        let mut wh = Vec::with_capacity(self.wall_history.len());
-        let mut wf = Vec::with_capacity(self.wall_force.len());
         let (mut f, mut t) = (Vec::new(), Vec::new());
-        let mut touching = Vec::with_capacity(self.wall_touching.len());
+        let mut new_index = Vec::with_capacity(keep.len());
+        let mut kept = 0u32;
         for (i, &k) in keep.iter().enumerate() {
+            new_index.push(k.then_some(kept));
             if k {
-                touching.push(self.wall_touching.get(i).copied().unwrap_or(u8::MAX));
-                wh.extend_from_slice(&self.wall_history[i * nw..(i + 1) * nw]);
-                wf.extend_from_slice(&self.wall_force[i * nw..(i + 1) * nw]);
+                kept += 1;
                 f.push(self.force[i]);
                 t.push(self.torque[i]);
             }
@@ -486,18 +468,13 @@ impl World {
             p.inertial_mass.push(added.inertial_mass[a]);
             p.inertia.push(added.inertia[a]);
             p.generation.push(added.generation[a]);
-            wh.extend(std::iter::repeat_n(ContactHistory::default(), nw));
-            wf.extend(std::iter::repeat_n(DVec3::ZERO, nw));
             f.push(DVec3::ZERO);
             t.push(DVec3::ZERO);
-            touching.push(0);
         }
         p.next_id = p.next_id.max(added.next_id);
-        self.wall_history = wh;
-        self.wall_force = wf;
+        self.wall_contacts.renumber(&new_index, p.len());
         self.force = f;
         self.torque = t;
-        self.wall_touching = touching;
         // Force a rebuild: indices changed.
         self.contacts.invalidate();
         self.update_neighbours();

@@ -5,6 +5,7 @@
 use crate::dem::contact::law::{ContactForce, ContactHistory, ContactKinematics, ContactLaw};
 use crate::dem::materials::PairParameters;
 use crate::math::DVec3;
+use rayon::prelude::*;
 
 /// Shape of a wall.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -137,4 +138,122 @@ pub fn wall_contact(
         reference_force_cap: 0.0,
     };
     (law.force(&kin, h, dt), branch)
+}
+
+/// One particle–wall contact: its particle (index), wall, history and last force.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct WallContact {
+    /// Particle index.
+    pub particle: u32,
+    /// Wall index.
+    pub wall: u8,
+    /// Contact history.
+    pub history: ContactHistory,
+    /// Force of the wall on the particle in the last step, N.
+    pub force: DVec3,
+}
+
+/// The particle–wall contacts of a world, sparse: only touching pairs are stored. They are kept
+/// in one list per chunk of `chunk` particles (the gather's work unit, so each chunk rewrites
+/// its own list in parallel), sorted by particle, then wall.
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
+pub struct WallContacts {
+    chunk: usize,
+    lists: Vec<Vec<WallContact>>,
+    /// Second buffer per chunk, swapped with `lists` every step (no allocation in the loop).
+    #[serde(skip)]
+    spare: Vec<Vec<WallContact>>,
+}
+
+impl WallContacts {
+    /// No contacts, for chunks of `chunk` particles.
+    pub fn new(chunk: usize) -> Self {
+        WallContacts {
+            chunk,
+            ..Default::default()
+        }
+    }
+
+    /// The contacts of particle `k`, by wall.
+    pub fn of(&self, k: usize) -> &[WallContact] {
+        let Some(list) = self.lists.get(k / self.chunk) else {
+            return &[];
+        };
+        let a = list.partition_point(|c| (c.particle as usize) < k);
+        let b = a + list[a..].partition_point(|c| c.particle as usize == k);
+        &list[a..b]
+    }
+
+    /// Force of wall `wall` on particle `k` in the last step, N (zero when they do not touch).
+    pub fn force(&self, k: usize, wall: usize) -> DVec3 {
+        self.of(k)
+            .iter()
+            .find(|c| c.wall as usize == wall)
+            .map_or(DVec3::ZERO, |c| c.force)
+    }
+
+    /// Every contact, by particle, then wall.
+    pub fn iter(&self) -> impl Iterator<Item = &WallContact> {
+        self.lists.iter().flatten()
+    }
+
+    /// Number of contacts.
+    pub fn len(&self) -> usize {
+        self.lists.iter().map(Vec::len).sum()
+    }
+
+    /// True when no particle touches a wall.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Redistributes the contacts over the chunks of `n` particles after the particles were
+    /// renumbered: `new_index[i]` is particle `i`'s new index, `None` when it was removed.
+    /// New indices must keep the old order.
+    pub fn renumber(&mut self, new_index: &[Option<u32>], n: usize) {
+        let all: Vec<WallContact> = self
+            .iter()
+            .filter_map(|c| {
+                let k = (*new_index.get(c.particle as usize)?)?;
+                Some(WallContact { particle: k, ..*c })
+            })
+            .collect();
+        self.lists = vec![Vec::new(); n.div_ceil(self.chunk)];
+        for c in all {
+            self.lists[c.particle as usize / self.chunk].push(c);
+        }
+        self.spare = vec![Vec::new(); self.lists.len()];
+    }
+
+    /// The old list and an empty new one of each chunk of `n` particles, in chunk order, for a
+    /// stage that rewrites them all in parallel; call [`WallContacts::swap`] after it.
+    pub fn buffers(
+        &mut self,
+        n: usize,
+    ) -> impl IndexedParallelIterator<Item = (&[WallContact], &mut Vec<WallContact>)> {
+        let chunks = n.div_ceil(self.chunk);
+        if self.lists.len() != chunks {
+            // The particle count changed without a renumbering: drop contacts past the end.
+            let top = self
+                .iter()
+                .map(|c| c.particle as usize + 1)
+                .max()
+                .unwrap_or(0);
+            let keep: Vec<Option<u32>> = (0..top).map(|i| (i < n).then_some(i as u32)).collect();
+            self.renumber(&keep, n);
+        }
+        self.spare.resize_with(chunks, Vec::new);
+        self.lists
+            .par_iter()
+            .map(Vec::as_slice)
+            .zip(self.spare.par_iter_mut().map(|s| {
+                s.clear();
+                s
+            }))
+    }
+
+    /// Makes the lists written through [`WallContacts::buffers`] current.
+    pub fn swap(&mut self) {
+        std::mem::swap(&mut self.lists, &mut self.spare);
+    }
 }

@@ -305,18 +305,15 @@ impl RunOutput {
                 wall.push(false);
             }
         }
-        let nw = w.walls.len();
-        for k in 0..p.len() {
-            for (wi, wl) in w.walls.iter().enumerate() {
-                let f = w.wall_force[k * nw + wi];
-                if f != crate::math::DVec3::ZERO {
-                    let (n, d) = wl.normal_and_distance(p.pos[k]);
-                    ends.push((p.pos[k].to_array(), (p.pos[k] - n * d).to_array()));
-                    fnorm.push(f.dot(n).max(0.0));
-                    ftan.push((f - n * f.dot(n)).length());
-                    force.push(f.to_array());
-                    wall.push(true);
-                }
+        for c in w.wall_contacts.iter() {
+            let (k, f) = (c.particle as usize, c.force);
+            if f != crate::math::DVec3::ZERO {
+                let (n, d) = w.walls[c.wall as usize].normal_and_distance(p.pos[k]);
+                ends.push((p.pos[k].to_array(), (p.pos[k] - n * d).to_array()));
+                fnorm.push(f.dot(n).max(0.0));
+                ftan.push((f - n * f.dot(n)).length());
+                force.push(f.to_array());
+                wall.push(true);
             }
         }
         vtk::write_contacts_vtu(

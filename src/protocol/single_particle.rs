@@ -75,7 +75,7 @@ impl SingleParticleTest {
             if w.step().is_err() {
                 break;
             }
-            let f_top = w.wall_force[1].z.abs();
+            let f_top = w.wall_contacts.force(0, 1).z.abs();
             // The same particle stress and tensile measure the oedometer's criteria use.
             let st = particle_stress_states(&w)[0];
             let sigma_t = tensile_stress(self.measure, &st.stress, st.max_normal_force, d);

@@ -117,9 +117,9 @@ pub struct ContactLaw {
     /// The parameters the constants come from.
     pub params: PairParameters,
     /// `−c β` with `c = 2√(5/6)` (Hertz) or 2 (linear): `γ_n = damping · √(S_n m*)`.
-    damping: f64,
+    pub(super) damping: f64,
     /// `√(S_t/S_n)`, constant for both models: `γ_t = γ_n · √(S_t/S_n)`, which saves a root.
-    tangential_damping_ratio: f64,
+    pub(super) tangential_damping_ratio: f64,
 }
 
 impl ContactLaw {

@@ -3,11 +3,14 @@
 //! rebuilds, reordering, and the removal and insertion of particles.
 
 pub mod detection;
+mod lanes;
 pub mod law;
 
+use crate::dem::materials::ContactModel;
 use crate::dem::materials::{PairParameters, effective_mass, effective_radius};
 use crate::dem::particles::{ParticleHandle, ParticleSet};
 use crate::math::DVec3;
+use lanes::Chunk;
 use law::{ContactForce, ContactHistory, ContactKinematics, ContactLaw};
 use rayon::prelude::*;
 
@@ -202,59 +205,16 @@ impl ContactSet {
             .enumerate()
             .for_each(|(c, ((((hist, force), torque), fnm), tot))| {
                 let base = c * PAIR_CHUNK;
-                let pair = |k: usize| (pi[base + k] as usize, pj[base + k] as usize);
-                // Sort the chunk into overlapping and apart pairs first (branch-free), so the
-                // force law below runs without a mispredicted branch per pair.
-                let (mut close, mut apart) = ([0u16; PAIR_CHUNK], [0u16; PAIR_CHUNK]);
-                let (mut n_close, mut n_apart) = (0, 0);
-                for k in 0..hist.len() {
-                    let (a, b) = pair(k);
-                    let reach = p.radius[a] + p.radius[b];
-                    let near = (p.pos[a] - p.pos[b]).length_squared() < reach * reach;
-                    close[n_close] = k as u16;
-                    apart[n_apart] = k as u16;
-                    n_close += near as usize;
-                    n_apart += !near as usize;
-                }
-                let mut t = PairTotals::default();
-                for &k in &close[..n_close] {
-                    let k = k as usize;
-                    let (a, b) = pair(k);
-                    let Some((f, ca, cb)) =
-                        pair_force(p, a, b, &law, &mut hist[k], dt, reference_force_cap)
-                    else {
-                        hist[k] = ContactHistory::default();
-                        force[k] = DVec3::ZERO;
-                        torque[2 * k] = DVec3::ZERO;
-                        torque[2 * k + 1] = DVec3::ZERO;
-                        fnm[k] = 0.0;
-                        continue;
-                    };
-                    force[k] = f.force;
-                    torque[2 * k] = ca.cross(f.force) + f.rolling_torque;
-                    torque[2 * k + 1] = cb.cross(-f.force) - f.rolling_torque;
-                    fnm[k] = f.normal_force;
-                    t.reference_j += f.reference_work;
-                    if f.normal_force > 0.0 || f.force != DVec3::ZERO {
-                        // Contacts of fragments still being separated are not contacts yet.
-                        t.touching += (hist[k].delta_ref == 0.0) as usize;
-                        t.elastic_j += f.elastic_energy;
-                        t.friction_j += f.friction_dissipation;
-                        t.viscous_j += f.viscous_dissipation;
-                        t.stiffening_j += f.stiffening_work;
-                        t.force_sum_n += f.force.length();
-                    }
-                }
-                // Apart: no force, and the contact forgets its history.
-                for &k in &apart[..n_apart] {
-                    let k = k as usize;
-                    hist[k] = ContactHistory::default();
-                    force[k] = DVec3::ZERO;
-                    torque[2 * k] = DVec3::ZERO;
-                    torque[2 * k + 1] = DVec3::ZERO;
-                    fnm[k] = 0.0;
-                }
-                *tot = t;
+                let mut ch = Chunk {
+                    p,
+                    i: &pi[base..base + hist.len()],
+                    j: &pj[base..base + hist.len()],
+                    hist,
+                    force,
+                    torque,
+                    normal_force: fnm,
+                };
+                *tot = force_chunk(&mut ch, &law, dt, reference_force_cap);
             });
         let mut sum = PairTotals::default();
         self.totals.iter().for_each(|t| sum.add(t));
@@ -290,6 +250,61 @@ impl ContactSet {
             .iter()
             .map(|&e| ((e >> 1) as usize, e & 1 != 0))
     }
+}
+
+/// The pair stage on one chunk: sorts its pairs into apart, plain (evaluated by the lane
+/// kernel) and special (reference overlap or rolling resistance: the scalar law), and returns
+/// the chunk's totals (plain pairs first, then special ones, each in pair order).
+fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f64) -> PairTotals {
+    let p = ch.p;
+    let lanes_apply = matches!(law.params.model, ContactModel::HertzMindlin)
+        && law.params.rolling_friction == 0.0;
+    // Branch-free sort into the three lists, so neither law mispredicts a branch per pair.
+    let (mut plain, mut special, mut apart) =
+        ([0u16; PAIR_CHUNK], [0u16; PAIR_CHUNK], [0u16; PAIR_CHUNK]);
+    let (mut n_plain, mut n_special, mut n_apart) = (0, 0, 0);
+    for k in 0..ch.hist.len() {
+        let (a, b) = (ch.i[k] as usize, ch.j[k] as usize);
+        let reach = p.radius[a] + p.radius[b];
+        let near = (p.pos[a] - p.pos[b]).length_squared() < reach * reach;
+        let simple = lanes_apply && ch.hist[k].delta_ref == 0.0;
+        plain[n_plain] = k as u16;
+        special[n_special] = k as u16;
+        apart[n_apart] = k as u16;
+        n_plain += (near && simple) as usize;
+        n_special += (near && !simple) as usize;
+        n_apart += !near as usize;
+    }
+    let mut t = PairTotals::default();
+    lanes::plain_pairs(ch, &plain[..n_plain], law, dt, &mut t);
+    for &k in &special[..n_special] {
+        let k = k as usize;
+        let (a, b) = (ch.i[k] as usize, ch.j[k] as usize);
+        let Some((f, ca, cb)) = pair_force(p, a, b, law, &mut ch.hist[k], dt, reference_force_cap)
+        else {
+            ch.clear(k);
+            continue;
+        };
+        ch.force[k] = f.force;
+        ch.torque[2 * k] = ca.cross(f.force) + f.rolling_torque;
+        ch.torque[2 * k + 1] = cb.cross(-f.force) - f.rolling_torque;
+        ch.normal_force[k] = f.normal_force;
+        t.reference_j += f.reference_work;
+        if f.normal_force > 0.0 || f.force != DVec3::ZERO {
+            // Contacts of fragments still being separated are not contacts yet.
+            t.touching += (ch.hist[k].delta_ref == 0.0) as usize;
+            t.elastic_j += f.elastic_energy;
+            t.friction_j += f.friction_dissipation;
+            t.viscous_j += f.viscous_dissipation;
+            t.stiffening_j += f.stiffening_work;
+            t.force_sum_n += f.force.length();
+        }
+    }
+    // Apart: no force, and the contact forgets its history.
+    for &k in &apart[..n_apart] {
+        ch.clear(k as usize);
+    }
+    t
 }
 
 /// Geometry of a sphere pair: unit normal from `b` to `a`, overlap, and the branch vectors from

@@ -77,6 +77,56 @@ impl ParticleSet {
         filter(&mut self.generation, keep);
     }
 
+    /// Reorders the particles: new particle `k` is old particle `order[k]` (a permutation).
+    pub fn permute(&mut self, order: &[usize]) {
+        fn apply<T: Copy>(v: &mut Vec<T>, order: &[usize]) {
+            *v = order.iter().map(|&k| v[k]).collect();
+        }
+        assert_eq!(order.len(), self.len(), "a permutation of every particle");
+        apply(&mut self.id, order);
+        apply(&mut self.pos, order);
+        apply(&mut self.vel, order);
+        apply(&mut self.omega, order);
+        apply(&mut self.radius, order);
+        apply(&mut self.mass, order);
+        apply(&mut self.inertial_mass, order);
+        apply(&mut self.inertia, order);
+        apply(&mut self.generation, order);
+    }
+
+    /// The order that sorts the particles along a Morton (Z-order) curve through cells of
+    /// about one mean diameter: particles close in space end up close in memory, so the pair
+    /// and gather stages read particle data from nearby cache lines. Ties keep index order.
+    pub fn spatial_order(&self) -> Vec<usize> {
+        let n = self.len();
+        if n == 0 {
+            return Vec::new();
+        }
+        let lo = self
+            .pos
+            .iter()
+            .fold(DVec3::splat(f64::INFINITY), |a, &x| a.min(x));
+        let cell = 2.0 * self.radius.iter().sum::<f64>() / n as f64;
+        let spread = |v: u64| {
+            // The low 21 bits of `v`, two zero bits between each.
+            let mut x = v & 0x1f_ffff;
+            x = (x | x << 32) & 0x1f_0000_0000_ffff;
+            x = (x | x << 16) & 0x1f_0000_ff00_00ff;
+            x = (x | x << 8) & 0x100f_00f0_0f00_f00f;
+            x = (x | x << 4) & 0x10c3_0c30_c30c_30c3;
+            (x | x << 2) & 0x1249_2492_4924_9249
+        };
+        let key = |x: DVec3| {
+            let c = ((x - lo) / cell)
+                .max(DVec3::ZERO)
+                .min(DVec3::splat(2_097_151.0));
+            spread(c.x as u64) | spread(c.y as u64) << 1 | spread(c.z as u64) << 2
+        };
+        let mut order: Vec<(u64, usize)> = self.pos.iter().map(|&x| key(x)).zip(0..n).collect();
+        order.sort_unstable();
+        order.into_iter().map(|(_, k)| k).collect()
+    }
+
     /// Sets each particle's inertial mass to `max(m, m_min)` where `m_min` is the mass a sphere
     /// of radius `r_min` (m) and density `rho` (kg/m³) would have scaled by `factor` in volume terms:
     /// small grains are made heavier so that one global time step stays stable, while `mass` stays true.
@@ -142,5 +192,21 @@ mod tests {
         assert_eq!(p.inertial_mass[0], p.mass[0]);
         assert!((p.inertial_mass[1] - sphere_volume(0.5)).abs() < 1e-15);
         assert!((p.mass[1] - sphere_volume(0.1)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn spatial_order_follows_the_z_curve() {
+        let mut p = ParticleSet::default();
+        // A 2 × 2 × 2 block of unit cells, pushed in reverse Z order.
+        for k in (0..8).rev() {
+            let c = DVec3::new((k & 1) as f64, (k >> 1 & 1) as f64, (k >> 2) as f64);
+            p.push(c * 2.0 + DVec3::splat(0.5), 0.5, 1.0);
+        }
+        let order = p.spatial_order();
+        assert_eq!(order, vec![7, 6, 5, 4, 3, 2, 1, 0]);
+        let ids = p.id.clone();
+        p.permute(&order);
+        assert_eq!(p.id, order.iter().map(|&k| ids[k]).collect::<Vec<_>>());
+        assert_eq!(p.pos[0], DVec3::splat(0.5));
     }
 }

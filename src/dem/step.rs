@@ -13,6 +13,9 @@ use std::time::{Duration, Instant};
 /// Particles per parallel work unit of the per-particle stages; fixed so every sum is
 /// taken in the same order on any number of threads.
 pub const PARTICLE_CHUNK: usize = 512;
+/// Worlds with at least this many particles are sorted along a space-filling curve at each
+/// Verlet-list rebuild; smaller ones fit the caches unsorted.
+pub const SORT_MIN_PARTICLES: usize = 4096;
 /// Most walls a world may have.
 pub const MAX_WALLS: usize = 8;
 
@@ -320,12 +323,32 @@ impl World {
         res
     }
 
-    /// Rebuilds the Verlet list when a particle has used up half the skin (or the set changed).
+    /// Rebuilds the Verlet list when a particle has used up half the skin (or the set changed),
+    /// sorting the particles along a space-filling curve first when there are at least
+    /// [`SORT_MIN_PARTICLES`] (fragments are appended at the end, and would otherwise scatter
+    /// the memory accesses of every stage).
     pub fn update_neighbours(&mut self) {
         if self.contacts.needs_rebuild(&self.particles.pos) {
+            if self.particles.len() >= SORT_MIN_PARTICLES {
+                self.sort_spatially();
+            }
             self.contacts.rebuild(&self.particles, &self.list_ids);
             self.list_ids = self.particles.id.clone();
         }
+    }
+
+    /// Reorders the particles along [`ParticleSet::spatial_order`]; the per-particle arrays and
+    /// wall contacts follow. The pair list must be rebuilt next (it still holds old indices).
+    pub fn sort_spatially(&mut self) {
+        let order = self.particles.spatial_order();
+        self.particles.permute(&order);
+        self.force = order.iter().map(|&k| self.force[k]).collect();
+        self.torque = order.iter().map(|&k| self.torque[k]).collect();
+        let mut new_index = vec![None; order.len()];
+        for (new, &old) in order.iter().enumerate() {
+            new_index[old] = Some(new as u32);
+        }
+        self.wall_contacts.renumber(&new_index, order.len());
     }
 
     fn compute_pair_forces(&mut self, dt: f64) {

@@ -209,15 +209,15 @@ impl WallContacts {
 
     /// Redistributes the contacts over the chunks of `n` particles after the particles were
     /// renumbered: `new_index[i]` is particle `i`'s new index, `None` when it was removed.
-    /// New indices must keep the old order.
     pub fn renumber(&mut self, new_index: &[Option<u32>], n: usize) {
-        let all: Vec<WallContact> = self
+        let mut all: Vec<WallContact> = self
             .iter()
             .filter_map(|c| {
                 let k = (*new_index.get(c.particle as usize)?)?;
                 Some(WallContact { particle: k, ..*c })
             })
             .collect();
+        all.sort_by_key(|c| (c.particle, c.wall));
         self.lists = vec![Vec::new(); n.div_ceil(self.chunk)];
         for c in all {
             self.lists[c.particle as usize / self.chunk].push(c);

@@ -143,6 +143,10 @@ enum Command {
         /// Tile the 10,000-grain bed N × N times in x–y (N² × 10,000 grains).
         #[arg(long, default_value_t = 1)]
         tiles: usize,
+        /// Benchmark this oedometer packing instead (`packing_initial.csv` of a run, e.g. of
+        /// `examples/bench_polydisperse.toml`), with the peer problem's contact law.
+        #[arg(long, conflicts_with = "tiles")]
+        packing: Option<PathBuf>,
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
@@ -225,8 +229,9 @@ pub fn main() -> i32 {
             steps,
             warmup,
             tiles,
+            packing,
             json,
-        } => run::bench(threads, steps, warmup, tiles, json),
+        } => run::bench(threads, steps, warmup, tiles, packing, json),
         Command::Analyze { dir } => results::analyze(&dir),
         Command::Predict { config, stats, out } => results::predict(config, &stats, &out),
         Command::Compare {

@@ -378,6 +378,8 @@ fn summary_json(
             "neighbours": tm.neighbours.as_secs_f64(),
             "pair_forces": tm.pair_forces.as_secs_f64(),
             "walls_gather": tm.walls_gather.as_secs_f64(),
+            "crushing": t.timers.crushing.as_secs_f64(),
+            "output": t.timers.output.as_secs_f64(),
         },
         "energy_final": recs.last().map(|r| r.energy),
         "crushing": {
@@ -437,6 +439,7 @@ pub fn bench(
     steps: usize,
     warmup: usize,
     tiles: usize,
+    packing: Option<PathBuf>,
     json: bool,
 ) -> Result<(), Failure> {
     if tiles == 0 || tiles > 20 {
@@ -450,19 +453,30 @@ pub fn bench(
         )));
     }
     let n = init_threads(threads)?;
-    let rows = packing::parse_packing_text(bench::PEER_PACKING_CSV);
-    let mut w = bench::bench_world(&rows, tiles);
+    let mut w = match packing {
+        Some(path) => {
+            let (pos, radius) = packing::read_packing_csv(&path)
+                .map_err(|e| Failure::usage(anyhow::Error::from(e)))?;
+            bench::packing_world(&pos, &radius)
+                .map_err(|e| Failure::usage(anyhow::anyhow!("--packing {}: {e}", path.display())))?
+        }
+        None => bench::bench_world(&packing::parse_packing_text(bench::PEER_PACKING_CSV), tiles),
+    };
     let r = bench::run_bench(&mut w, warmup, steps, n).map_err(Failure::run)?;
     if json {
         println!("{}", serde_json::to_string(&r).unwrap_or_default());
     } else {
         println!(
-            "{} particles, {} steps on {} threads: {:.3} s, {:.3e} particle-steps/s, {:.3} contacts/particle, platen force {:.2} N, {} rebuilds",
+            "{} particles ({:.3e}–{:.3e} m), {} steps of {:.3e} s on {} threads: {:.3} s, {:.3e} particle-steps/s, {:.3e} contact-steps/s, {:.3} contacts/particle, platen force {:.2} N, {} rebuilds",
             r.particles,
+            r.diameter_range_m[0],
+            r.diameter_range_m[1],
             r.steps,
+            r.dt_s,
             r.threads,
             r.wall_seconds,
             r.particle_steps_per_second,
+            r.contact_steps_per_second,
             r.contacts_per_particle,
             r.platen_force_n,
             r.rebuilds

@@ -34,6 +34,12 @@ pub struct BenchResult {
     pub particle_steps_per_second: f64,
     /// `2 × touching particle pairs / N`, averaged over samples every 2,000 timed steps and both ends.
     pub contacts_per_particle: f64,
+    /// Touching particle pairs (the average behind `contacts_per_particle`) × steps / wall seconds.
+    pub contact_steps_per_second: f64,
+    /// Smallest and largest grain diameter, m.
+    pub diameter_range_m: [f64; 2],
+    /// Time step, s.
+    pub dt_s: f64,
     /// Force on the top platen at the end, N.
     pub platen_force_n: f64,
     /// Verlet-list rebuilds during the timed steps.
@@ -86,6 +92,75 @@ pub fn bench_world(rows: &[[f64; 4]], tiles: usize) -> World {
     World::new(p, walls, params, solver)
 }
 
+/// Builds a benchmark world from an oedometer packing made by `grainbreak run`
+/// (`packing_initial.csv`: cell axis on x = y = 0, bottom at z = 0), with the peer problem's
+/// material and contact law: a ring through the outermost grain, a bottom and a top platen on
+/// the highest grain. The skin is 0.1 of the smallest diameter (the run's default), the time
+/// step the same fraction of the smallest grain's Rayleigh time as the peer problem's
+/// (1e-6 s against 1.25e-5 s for its smallest grains, of 0.45 mm radius: 0.08), and the platen moves 2e-5 smallest diameters per step,
+/// as in the peer problem. Errors name the problem with the packing.
+pub fn packing_world(pos: &[DVec3], radius: &[f64]) -> Result<World, String> {
+    let rho = 2650.0;
+    if pos.len() < 2 {
+        return Err(format!("{} grains: at least 2 are needed", pos.len()));
+    }
+    let mut p = ParticleSet::default();
+    for (&x, &r) in pos.iter().zip(radius) {
+        p.push(x, r, rho);
+    }
+    let (r_min, _) = p.radius_range();
+    let ring = pos
+        .iter()
+        .zip(radius)
+        .map(|(x, r)| x.truncate().length() + r)
+        .fold(0.0, f64::max);
+    let top = pos
+        .iter()
+        .zip(radius)
+        .map(|(x, r)| x.z + r)
+        .fold(0.0, f64::max);
+    let low = pos
+        .iter()
+        .zip(radius)
+        .map(|(x, r)| x.z - r)
+        .fold(f64::INFINITY, f64::min);
+    if low < -0.5 * r_min {
+        return Err(format!(
+            "the lowest grain reaches z = {low:e} m: an oedometer packing has its bottom at z = 0"
+        ));
+    }
+    let m = Material {
+        youngs_modulus_pa: 1e8,
+        poisson_ratio: 0.25,
+    };
+    let params = PairParameters::new(ContactModel::HertzMindlin, &m, &m, 0.5, 0.5, 0.0);
+    let dt = 0.08 * crate::dem::materials::rayleigh_time_step(r_min, rho, &m);
+    let walls = vec![
+        Wall::plane("bottom", DVec3::ZERO, DVec3::Z, params),
+        Wall {
+            velocity: DVec3::new(0.0, 0.0, -2e-5 * 2.0 * r_min / dt),
+            ..Wall::plane("top", DVec3::new(0.0, 0.0, top), -DVec3::Z, params)
+        },
+        Wall {
+            name: "ring".into(),
+            shape: crate::dem::WallShape::CylinderInside {
+                center_x: 0.0,
+                center_y: 0.0,
+                radius: ring,
+            },
+            velocity: DVec3::ZERO,
+            params,
+        },
+    ];
+    let solver = SolverParameters {
+        dt,
+        gravity: DVec3::new(0.0, 0.0, -9.81),
+        local_damping: 0.0,
+        skin: 0.2 * r_min,
+    };
+    Ok(World::new(p, walls, params, solver))
+}
+
 /// Runs `warmup` untimed and `steps` timed steps on the benchmark world.
 ///
 /// The loop runs on a worker of rayon's pool (`rayon::scope`), so each parallel stage starts
@@ -121,6 +196,13 @@ fn run_bench_here(
     }
     let secs = t0.elapsed().as_secs_f64();
     let t = w.timers;
+    let cpp_mean = samples.iter().sum::<f64>() / samples.len() as f64;
+    let top = w
+        .walls
+        .iter()
+        .position(|wall| wall.name == "top")
+        .unwrap_or(0);
+    let (r_min, r_max) = w.particles.radius_range();
     Ok(BenchResult {
         particles: w.particles.len(),
         steps,
@@ -128,8 +210,11 @@ fn run_bench_here(
         threads,
         wall_seconds: secs,
         particle_steps_per_second: w.particles.len() as f64 * steps as f64 / secs,
-        contacts_per_particle: samples.iter().sum::<f64>() / samples.len() as f64,
-        platen_force_n: w.last.wall_force[5].z.abs(),
+        contacts_per_particle: cpp_mean,
+        contact_steps_per_second: 0.5 * cpp_mean * w.particles.len() as f64 * steps as f64 / secs,
+        diameter_range_m: [2.0 * r_min, 2.0 * r_max],
+        dt_s: w.solver.dt,
+        platen_force_n: w.last.wall_force[top].z.abs(),
         rebuilds: w.contacts.rebuilds - rebuilds0,
         stage_seconds: [t.integrate, t.neighbours, t.pair_forces, t.walls_gather]
             .map(|d| d.as_secs_f64()),

@@ -18,6 +18,7 @@ use oedometer::{
     Cell, Servo, StageControl, StageError, StageProgress, StageResume, max_platen_speed, measure,
     run_stage, top_height,
 };
+use std::time::Instant;
 
 /// Energy budget at a recorded state, cumulative since the end of preparation, J.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
@@ -175,6 +176,17 @@ pub struct OedometerTest {
     pub mass_initial_kg: f64,
     /// Step count when loading started (after preparation).
     pub loading_start_step: u64,
+    /// Wall-clock time outside the DEM step (the step's own stages are in `world.timers`).
+    pub timers: ProtocolTimers,
+}
+
+/// Wall-clock time of the parts of a test outside the DEM step.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
+pub struct ProtocolTimers {
+    /// Crushing checks and replacements, and the statistics of each recorded state.
+    pub crushing: std::time::Duration,
+    /// Records, checkpoints and output files (the observer).
+    pub output: std::time::Duration,
 }
 
 /// The crushing parameters of a config; `d50` (m) is the initial mass-median diameter.
@@ -472,6 +484,7 @@ impl OedometerTest {
             last_statistics: Vec::new(),
             mass_initial_kg,
             loading_start_step: world_step,
+            timers: ProtocolTimers::default(),
         })
     }
 
@@ -523,13 +536,14 @@ impl OedometerTest {
     pub fn run_from(&mut self, mut cursor: Cursor, obs: &mut dyn Observer) -> anyhow::Result<()> {
         if cursor.stage == 0 {
             let first = self.make_record(0, 0.0);
+            let t0 = Instant::now();
             self.last_statistics = self
                 .crusher
                 .record_statistics(&self.world, first.state.sigma_v_pa);
+            self.timers.crushing += t0.elapsed();
             self.records.push(first);
-            obs.record(self, &first)?;
             cursor = Cursor::stage_start(1, &self.world);
-            obs.checkpoint(self, &cursor)?;
+            self.observe(obs, Some(&first), &cursor)?;
         }
         let rho = self.inertial_density;
         while cursor.stage < self.targets.len() {
@@ -548,8 +562,12 @@ impl OedometerTest {
                 let shared = std::cell::RefCell::new(&mut *obs);
                 let mut prog = |p: &StageProgress| shared.borrow_mut().progress(p);
                 let crusher = &mut self.crusher;
+                let crush_time = &mut self.timers.crushing;
                 let mut crush = |w: &mut World, sigma_v: f64, _at_equilibrium: bool| {
-                    crusher.check(w, sigma_v, stage)
+                    let t0 = Instant::now();
+                    let n = crusher.check(w, sigma_v, stage);
+                    *crush_time += t0.elapsed();
+                    n
                 };
                 let mut pause = |w: &World| shared.borrow_mut().pause(w);
                 run_stage(
@@ -569,7 +587,7 @@ impl OedometerTest {
             };
             if end.paused {
                 cursor.steps = end.steps;
-                obs.checkpoint(self, &cursor)?;
+                self.observe(obs, None, &cursor)?;
                 if obs.stop_requested() {
                     return Err(StageError::Stopped(STOPPED.into()).into());
                 }
@@ -580,14 +598,31 @@ impl OedometerTest {
                 / h0
                 / (self.world.time - cursor.stage_time).max(f64::MIN_POSITIVE);
             let rec = self.make_record(stage, rate);
+            let t0 = Instant::now();
             self.last_statistics = self
                 .crusher
                 .record_statistics(&self.world, rec.state.sigma_v_pa);
+            self.timers.crushing += t0.elapsed();
             self.records.push(rec);
-            obs.record(self, &rec)?;
             cursor = Cursor::stage_start(stage + 1, &self.world);
-            obs.checkpoint(self, &cursor)?;
+            self.observe(obs, Some(&rec), &cursor)?;
         }
+        Ok(())
+    }
+
+    /// Hands a new record (if any) and a checkpoint to the observer, timing both as output.
+    fn observe(
+        &mut self,
+        obs: &mut dyn Observer,
+        rec: Option<&Record>,
+        cursor: &Cursor,
+    ) -> anyhow::Result<()> {
+        let t0 = Instant::now();
+        if let Some(rec) = rec {
+            obs.record(self, rec)?;
+        }
+        obs.checkpoint(self, cursor)?;
+        self.timers.output += t0.elapsed();
         Ok(())
     }
 }

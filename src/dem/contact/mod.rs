@@ -124,6 +124,19 @@ impl ContactSet {
         kept.append(&mut self.seeded);
         kept.par_sort_by_key(|e| e.0);
         kept.dedup_by_key(|e| e.0);
+        // Free the old list before the new one is built: it would double the peak memory.
+        for v in [
+            &mut self.i,
+            &mut self.j,
+            &mut self.adjacency,
+            &mut self.adjacency_start,
+        ] {
+            *v = Vec::new();
+        }
+        self.history = Vec::new();
+        self.force = Vec::new();
+        self.torque = Vec::new();
+        self.normal_force = Vec::new();
 
         let pairs = detection::find_pairs(&particles.pos, &particles.radius, self.skin);
         let ids = &particles.id;
@@ -137,9 +150,11 @@ impl ContactSet {
                     .unwrap_or_default()
             })
             .collect();
+        drop(kept);
         self.i = pairs.iter().map(|p| p.0).collect();
         self.j = pairs.iter().map(|p| p.1).collect();
         let np = pairs.len();
+        drop(pairs);
         self.force = vec![DVec3::ZERO; np];
         self.torque = vec![DVec3::ZERO; 2 * np];
         self.normal_force = vec![0.0; np];

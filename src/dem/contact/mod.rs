@@ -109,21 +109,44 @@ impl ContactSet {
     /// Rebuilds the pair list from the current positions, carrying over the history of every
     /// pair that survives (matched by the particles' stable ids).
     pub fn rebuild(&mut self, particles: &ParticleSet, old_ids: &[ParticleHandle]) {
-        // Old histories worth keeping, keyed by ids.
-        let mut kept: Vec<((ParticleHandle, ParticleHandle), ContactHistory)> = self
-            .i
-            .iter()
-            .zip(&self.j)
-            .zip(&self.history)
-            .filter(|(_, h)| **h != ContactHistory::default())
-            .map(|((&a, &b), h)| {
-                let (ia, ib) = (old_ids[a as usize], old_ids[b as usize]);
-                ((ia.min(ib), ia.max(ib)), *h)
-            })
-            .collect();
+        // Old histories worth keeping, keyed by ids (allocated once at their exact size, and
+        // sorted in place: this list is the largest allocation of a rebuild).
+        let live = self
+            .history
+            .par_iter()
+            .filter(|h| **h != ContactHistory::default())
+            .count();
+        let mut kept: Vec<((ParticleHandle, ParticleHandle), ContactHistory)> =
+            Vec::with_capacity(live + self.seeded.len());
+        kept.extend(
+            self.i
+                .iter()
+                .zip(&self.j)
+                .zip(&self.history)
+                .filter(|(_, h)| **h != ContactHistory::default())
+                .map(|((&a, &b), h)| {
+                    let (ia, ib) = (old_ids[a as usize], old_ids[b as usize]);
+                    ((ia.min(ib), ia.max(ib)), *h)
+                }),
+        );
+        let n_old = kept.len();
         kept.append(&mut self.seeded);
-        kept.par_sort_by_key(|e| e.0);
-        kept.dedup_by_key(|e| e.0);
+        // Where a pair has both, the old history wins: the tie is broken by the position, so
+        // the in-place (unstable) sort still gives one answer.
+        let mut order: Vec<(ParticleHandle, ParticleHandle, u32)> = Vec::new();
+        if kept.len() > n_old {
+            order = kept
+                .iter()
+                .enumerate()
+                .map(|(k, e)| (e.0.0, e.0.1, k as u32))
+                .collect();
+            order.par_sort_unstable();
+            order.dedup_by_key(|e| (e.0, e.1));
+            kept = order.iter().map(|e| kept[e.2 as usize]).collect();
+        } else {
+            kept.par_sort_unstable_by_key(|e| e.0);
+        }
+        drop(order);
         // Free the old list before the new one is built: it would double the peak memory.
         for v in [
             &mut self.i,

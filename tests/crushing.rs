@@ -223,7 +223,7 @@ fn replacement_conserves_mass_and_momentum() {
         // Sibling contacts start at zero force: the replacement adds no elastic energy there.
         w.step().unwrap();
         let decaying = (0..w.contacts.len())
-            .filter(|&k| w.contacts.history[k].delta_ref > 0.0)
+            .filter(|&k| w.contacts.reference_overlap(k) > 0.0)
             .count();
         if pattern != FragmentPattern::Apollonian {
             assert!(

@@ -42,7 +42,7 @@ pub fn particle_stress_states(w: &World) -> Vec<ParticleStressState> {
             let mut n = 0u32;
             let (mut fmax, mut fsum) = (0.0f64, 0.0);
             for (pair, is_j) in c.pairs_of(k) {
-                if c.normal_force[pair] <= 0.0 || c.history[pair].delta_ref > 0.0 {
+                if c.normal_force[pair] <= 0.0 || c.reference_overlap(pair) > 0.0 {
                     continue;
                 }
                 let (a, b) = (c.i[pair] as usize, c.j[pair] as usize);

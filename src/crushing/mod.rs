@@ -429,7 +429,7 @@ impl Crusher {
             // parent's place in that decay. Every other neighbour overlaps a fragment no more
             // than it overlapped the parent, so those contacts start plain.
             for (pair, _) in w.contacts.pairs_of(k) {
-                if w.contacts.history[pair].delta_ref <= 0.0 {
+                if w.contacts.reference_overlap(pair) <= 0.0 {
                     continue;
                 }
                 let other = if w.contacts.i[pair] as usize == k {
@@ -492,7 +492,7 @@ impl Crusher {
                 let (a0, b0) = (w.contacts.i[pair] as usize, w.contacts.j[pair] as usize);
                 let other = if a0 == k { b0 } else { a0 };
                 if other <= k
-                    || w.contacts.history[pair].delta_ref <= 0.0
+                    || w.contacts.reference_overlap(pair) <= 0.0
                     || !ranges.contains_key(&other)
                 {
                     continue;
@@ -664,7 +664,7 @@ fn pair_energy(w: &World, pair: usize) -> f64 {
     let c = &w.contacts;
     let (a, b) = (c.i[pair] as usize, c.j[pair] as usize);
     let (_, overlap, _, _) = pair_geometry(p.pos[a], p.radius[a], p.pos[b], p.radius[b]);
-    let h = &c.history[pair];
+    let h = &c.history(pair);
     let r_eff = crate::dem::materials::effective_radius(p.radius[a], p.radius[b]);
     crate::dem::contact::law::normal_energy(&w.pair_params, r_eff, overlap - h.delta_ref)
         + 0.5 * h.tangential_stiffness * h.shear.length_squared()

@@ -220,7 +220,7 @@ pub fn check_faults(w: &World, limit: f64) -> Result<(), StageError> {
     let c = &w.contacts;
     let mut worst: Option<(f64, usize)> = None;
     for k in 0..c.len() {
-        if c.history[k].delta_ref > 0.0 {
+        if c.reference_overlap(k) > 0.0 {
             continue;
         }
         let (a, b) = (c.i[k] as usize, c.j[k] as usize);

@@ -9,8 +9,8 @@
 //! fuses or reorders floating-point operations without being asked, so every build and every
 //! CPU gives the same bits.
 
-use super::PairTotals;
-use super::law::{ContactHistory, ContactLaw};
+use super::law::ContactLaw;
+use super::{PairTotals, Reference, Spring};
 use crate::dem::particles::ParticleSet;
 use crate::math::DVec3;
 
@@ -219,12 +219,18 @@ fn evaluate(b: &mut Block, c: &Constants) {
 pub(super) struct Chunk<'a> {
     /// The particles.
     pub p: &'a ParticleSet,
-    /// First and second particle of each pair of the chunk.
+    /// Index of the chunk's first pair in the whole list.
+    pub base: usize,
+    /// First particle of each pair of the chunk.
     pub i: &'a [u32],
     /// Second particle of each pair of the chunk.
     pub j: &'a [u32],
-    /// History of each pair of the chunk.
-    pub hist: &'a mut [ContactHistory],
+    /// Tangential spring of each pair of the chunk.
+    pub spring: &'a mut [Spring],
+    /// Rolling spring of each pair of the chunk (empty when rolling resistance is off).
+    pub rolling: &'a mut [DVec3],
+    /// The chunk's reference overlaps, by pair (global pair indices).
+    pub references: &'a mut [Reference],
     /// Force on `i`, N.
     pub force: &'a mut [DVec3],
     /// Torques on `i` (`2k`) and `j` (`2k + 1`), N m.
@@ -234,10 +240,29 @@ pub(super) struct Chunk<'a> {
 }
 
 impl Chunk<'_> {
+    /// Index into `references` of chunk pair `k`'s reference overlap, if it has one.
+    #[inline]
+    pub fn reference_of(&self, k: usize) -> Option<usize> {
+        if self.references.is_empty() {
+            return None;
+        }
+        let pair = (self.base + k) as u32;
+        self.references.binary_search_by_key(&pair, |r| r.pair).ok()
+    }
+
     /// Forgets pair `k`: no force, no history.
     #[inline(always)]
     pub fn clear(&mut self, k: usize) {
-        self.hist[k] = ContactHistory::default();
+        self.spring[k] = Spring::default();
+        if let Some(m) = self.rolling.get_mut(k) {
+            *m = DVec3::ZERO;
+        }
+        if let Some(r) = self.reference_of(k) {
+            self.references[r] = Reference {
+                pair: self.references[r].pair,
+                ..Default::default()
+            };
+        }
         self.force[k] = DVec3::ZERO;
         self.torque[2 * k] = DVec3::ZERO;
         self.torque[2 * k + 1] = DVec3::ZERO;
@@ -271,8 +296,8 @@ fn plain_pairs_body(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &
             put(&mut b.ob, l, p.omega[bb]);
             b.ma[l] = p.inertial_mass[a];
             b.mb[l] = p.inertial_mass[bb];
-            put(&mut b.shear, l, ch.hist[k].shear);
-            b.st_prev[l] = ch.hist[k].tangential_stiffness;
+            put(&mut b.shear, l, ch.spring[k].shear);
+            b.st_prev[l] = ch.spring[k].tangential_stiffness;
         }
         evaluate(&mut b, &c);
         for (l, &k) in block.iter().enumerate() {
@@ -282,9 +307,10 @@ fn plain_pairs_body(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &
                 continue;
             }
             let v3 = |v: &[L; 3]| DVec3::from_array(lane3(v, l));
-            let h = &mut ch.hist[k];
-            h.shear = v3(&b.shear);
-            h.tangential_stiffness = b.st[l];
+            ch.spring[k] = Spring {
+                shear: v3(&b.shear),
+                tangential_stiffness: b.st[l],
+            };
             let f = v3(&b.force);
             ch.force[k] = f;
             ch.torque[2 * k] = v3(&b.torque_a);
@@ -335,7 +361,7 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     /// Random overlapping pairs in every regime (new, sticking, sliding, separating fast).
-    fn pairs(n: usize, seed: u64) -> (ParticleSet, Vec<u32>, Vec<u32>, Vec<ContactHistory>) {
+    fn pairs(n: usize, seed: u64) -> (ParticleSet, Vec<u32>, Vec<u32>, Vec<Spring>) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut p = ParticleSet::default();
         let (mut i, mut j, mut h) = (vec![], vec![], vec![]);
@@ -360,10 +386,9 @@ mod tests {
             }
             i.push(a);
             j.push(b);
-            h.push(ContactHistory {
+            h.push(Spring {
                 shear: if k % 4 == 0 { DVec3::ZERO } else { v3(overlap) },
                 tangential_stiffness: if k % 4 == 0 { 0.0 } else { v3(1e5).x.abs() },
-                ..Default::default()
             });
         }
         (p, i, j, h)
@@ -393,9 +418,12 @@ mod tests {
         );
         let mut ch = Chunk {
             p: &p,
+            base: 0,
             i: &i,
             j: &j,
-            hist: &mut hist,
+            spring: &mut hist,
+            rolling: &mut [],
+            references: &mut [],
             force: &mut force,
             torque: &mut torque,
             normal_force: &mut fnm,
@@ -412,9 +440,12 @@ mod tests {
         );
         let mut ch2 = Chunk {
             p: &p,
+            base: 0,
             i: &i,
             j: &j,
-            hist: &mut hist2,
+            spring: &mut hist2,
+            rolling: &mut [],
+            references: &mut [],
             force: &mut force2,
             torque: &mut torque2,
             normal_force: &mut fnm2,
@@ -429,10 +460,14 @@ mod tests {
         let mut expect = PairTotals::default();
         let (mut sliding, mut stuck) = (0, 0);
         for k in 0..n {
-            let mut h = h0[k];
+            let mut h = crate::dem::contact::assemble(&h0[k], None, None);
             let (f, ca, cb) = pair_force(&p, i[k] as usize, j[k] as usize, &law, &mut h, 1e-7, 0.0)
                 .expect("overlapping");
-            assert_eq!(hist[k], h, "history of pair {k}");
+            let spring = Spring {
+                shear: h.shear,
+                tangential_stiffness: h.tangential_stiffness,
+            };
+            assert_eq!(hist[k], spring, "history of pair {k}");
             assert_eq!(force[k], f.force, "force of pair {k}");
             assert_eq!(torque[2 * k], ca.cross(f.force) + f.rolling_torque);
             assert_eq!(torque[2 * k + 1], cb.cross(-f.force) - f.rolling_torque);

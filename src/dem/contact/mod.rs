@@ -48,6 +48,54 @@ impl PairTotals {
     }
 }
 
+/// The tangential spring of a pair contact: what every contact remembers (32 bytes, read and
+/// written by every pair every step; the rarer parts of [`ContactHistory`] live elsewhere).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Spring {
+    /// Tangential spring displacement, m.
+    pub shear: DVec3,
+    /// Tangential stiffness of the previous step, N/m.
+    pub tangential_stiffness: f64,
+}
+
+/// The decaying reference overlap of one pair (see [`ContactHistory::delta_ref`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Reference {
+    /// Pair index.
+    pub pair: u32,
+    /// Reference overlap, m.
+    pub delta_ref: f64,
+    /// Decrease of `delta_ref` per step, m.
+    pub delta_ref_step: f64,
+    /// The decay waits while the force would exceed the cap.
+    pub capped: bool,
+}
+
+impl Reference {
+    /// True while it still holds an overlap (or a pending decay).
+    fn active(&self) -> bool {
+        self.delta_ref != 0.0 || self.delta_ref_step != 0.0 || self.capped
+    }
+}
+
+/// The full history of a pair from its parts (`rolling` empty when off, `reference` if any).
+#[inline]
+fn assemble(
+    spring: &Spring,
+    rolling: Option<&DVec3>,
+    reference: Option<&Reference>,
+) -> ContactHistory {
+    let r = reference.copied().unwrap_or_default();
+    ContactHistory {
+        shear: spring.shear,
+        rolling: rolling.copied().unwrap_or(DVec3::ZERO),
+        delta_ref: r.delta_ref,
+        delta_ref_step: r.delta_ref_step,
+        capped: r.capped,
+        tangential_stiffness: spring.tangential_stiffness,
+    }
+}
+
 /// The Verlet list of candidate pairs and everything stored per pair (struct of arrays).
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct ContactSet {
@@ -55,8 +103,13 @@ pub struct ContactSet {
     pub i: Vec<u32>,
     /// Second particle index of each pair.
     pub j: Vec<u32>,
-    /// History of each pair.
-    pub history: Vec<ContactHistory>,
+    /// Tangential spring of each pair: the history every contact has.
+    pub spring: Vec<Spring>,
+    /// Rolling-resistance spring torque of each pair, N m; empty while rolling resistance is
+    /// off (it is allocated at the first step with it on).
+    pub rolling: Vec<DVec3>,
+    /// Decaying reference overlaps (fragments born overlapping), by pair: few pairs have one.
+    pub references: Vec<Reference>,
     /// Force on particle `i` from `j` in the last step, N.
     pub force: Vec<DVec3>,
     /// Torques of each pair, N m: on `i` at `2p`, on `j` at `2p + 1` (side by side, so the
@@ -111,31 +164,31 @@ impl ContactSet {
     pub fn rebuild(&mut self, particles: &ParticleSet, old_ids: &[ParticleHandle]) {
         // Old histories worth keeping, keyed by ids (allocated once at their exact size, and
         // sorted in place: this list is the largest allocation of a rebuild).
-        let live = self
-            .history
-            .par_iter()
-            .filter(|h| **h != ContactHistory::default())
+        let with_rolling = !self.rolling.is_empty();
+        let live = (0..self.len())
+            .into_par_iter()
+            .filter(|&k| self.history(k) != ContactHistory::default())
             .count();
         let mut kept: Vec<((ParticleHandle, ParticleHandle), ContactHistory)> =
             Vec::with_capacity(live + self.seeded.len());
-        kept.extend(
-            self.i
-                .iter()
-                .zip(&self.j)
-                .zip(&self.history)
-                .filter(|(_, h)| **h != ContactHistory::default())
-                .map(|((&a, &b), h)| {
-                    let (ia, ib) = (old_ids[a as usize], old_ids[b as usize]);
-                    ((ia.min(ib), ia.max(ib)), *h)
-                }),
-        );
+        let mut r = 0;
+        for k in 0..self.len() {
+            while r < self.references.len() && (self.references[r].pair as usize) < k {
+                r += 1;
+            }
+            let reference = self.references.get(r).filter(|e| e.pair as usize == k);
+            let h = assemble(&self.spring[k], self.rolling.get(k), reference);
+            if h != ContactHistory::default() {
+                let (ia, ib) = (old_ids[self.i[k] as usize], old_ids[self.j[k] as usize]);
+                kept.push(((ia.min(ib), ia.max(ib)), h));
+            }
+        }
         let n_old = kept.len();
         kept.append(&mut self.seeded);
         // Where a pair has both, the old history wins: the tie is broken by the position, so
         // the in-place (unstable) sort still gives one answer.
-        let mut order: Vec<(ParticleHandle, ParticleHandle, u32)> = Vec::new();
         if kept.len() > n_old {
-            order = kept
+            let mut order: Vec<(ParticleHandle, ParticleHandle, u32)> = kept
                 .iter()
                 .enumerate()
                 .map(|(k, e)| (e.0.0, e.0.1, k as u32))
@@ -146,7 +199,6 @@ impl ContactSet {
         } else {
             kept.par_sort_unstable_by_key(|e| e.0);
         }
-        drop(order);
         // Free the old list before the new one is built: it would double the peak memory.
         for v in [
             &mut self.i,
@@ -156,23 +208,54 @@ impl ContactSet {
         ] {
             *v = Vec::new();
         }
-        self.history = Vec::new();
+        self.spring = Vec::new();
+        self.rolling = Vec::new();
+        self.references = Vec::new();
         self.force = Vec::new();
         self.torque = Vec::new();
         self.normal_force = Vec::new();
 
         let pairs = detection::find_pairs(&particles.pos, &particles.radius, self.skin);
         let ids = &particles.id;
-        self.history = pairs
+        // Index into `kept` of each new pair's history (u32::MAX: a new contact).
+        let found: Vec<u32> = pairs
             .par_iter()
             .map(|&(a, b)| {
                 let (ia, ib) = (ids[a as usize], ids[b as usize]);
                 let key = (ia.min(ib), ia.max(ib));
                 kept.binary_search_by_key(&key, |e| e.0)
-                    .map(|k| kept[k].1)
-                    .unwrap_or_default()
+                    .map_or(u32::MAX, |k| k as u32)
             })
             .collect();
+        let history = |k: u32| kept.get(k as usize).map(|e| e.1).unwrap_or_default();
+        self.spring = found
+            .par_iter()
+            .map(|&k| {
+                let h = history(k);
+                Spring {
+                    shear: h.shear,
+                    tangential_stiffness: h.tangential_stiffness,
+                }
+            })
+            .collect();
+        if with_rolling {
+            self.rolling = found.par_iter().map(|&k| history(k).rolling).collect();
+        }
+        self.references = found
+            .iter()
+            .enumerate()
+            .filter_map(|(p, &k)| {
+                let h = history(k);
+                let r = Reference {
+                    pair: p as u32,
+                    delta_ref: h.delta_ref,
+                    delta_ref_step: h.delta_ref_step,
+                    capped: h.capped,
+                };
+                r.active().then_some(r)
+            })
+            .collect();
+        drop(found);
         drop(kept);
         self.i = pairs.iter().map(|p| p.0).collect();
         self.j = pairs.iter().map(|p| p.1).collect();
@@ -222,6 +305,28 @@ impl ContactSet {
         self.i.is_empty()
     }
 
+    /// Index into `references` of pair `k`'s reference overlap, if it has one.
+    fn reference_index(&self, k: usize) -> Option<usize> {
+        self.references
+            .binary_search_by_key(&(k as u32), |r| r.pair)
+            .ok()
+    }
+
+    /// Reference overlap of pair `k`, m (0 for an ordinary contact).
+    pub fn reference_overlap(&self, k: usize) -> f64 {
+        self.reference_index(k)
+            .map_or(0.0, |r| self.references[r].delta_ref)
+    }
+
+    /// The full history of pair `k`.
+    pub fn history(&self, k: usize) -> ContactHistory {
+        assemble(
+            &self.spring[k],
+            self.rolling.get(k),
+            self.reference_index(k).map(|r| &self.references[r]),
+        )
+    }
+
     /// The pair force stage: evaluates every candidate pair, stores its force and torques,
     /// and returns the step's totals (summed in a fixed order). `reference_force_cap` (N) bounds
     /// the force that capped decaying reference overlaps may build.
@@ -232,28 +337,55 @@ impl ContactSet {
         dt: f64,
         reference_force_cap: f64,
     ) -> PairTotals {
-        let (pi, pj) = (&self.i, &self.j);
         let law = ContactLaw::new(params);
-        self.history
+        let np = self.len();
+        if params.rolling_friction > 0.0 && self.rolling.len() != np {
+            self.rolling = vec![DVec3::ZERO; np];
+        }
+        let with_rolling = !self.rolling.is_empty();
+        // Each chunk's reference overlaps, as disjoint mutable slices.
+        let mut refs: Vec<&mut [Reference]> = Vec::with_capacity(self.totals.len());
+        let mut rest = self.references.as_mut_slice();
+        for c in 0..self.totals.len() {
+            let end = ((c + 1) * PAIR_CHUNK) as u32;
+            let at = rest.partition_point(|r| r.pair < end);
+            let (head, tail) = std::mem::take(&mut rest).split_at_mut(at);
+            refs.push(head);
+            rest = tail;
+        }
+        let mut rolling: Vec<&mut [DVec3]> = if with_rolling {
+            self.rolling.chunks_mut(PAIR_CHUNK).collect()
+        } else {
+            (0..self.totals.len()).map(|_| Default::default()).collect()
+        };
+        let (pi, pj) = (&self.i, &self.j);
+        self.spring
             .par_chunks_mut(PAIR_CHUNK)
             .zip(self.force.par_chunks_mut(PAIR_CHUNK))
             .zip(self.torque.par_chunks_mut(2 * PAIR_CHUNK))
             .zip(self.normal_force.par_chunks_mut(PAIR_CHUNK))
             .zip(self.totals.par_iter_mut())
+            .zip(refs.par_iter_mut())
+            .zip(rolling.par_iter_mut())
             .enumerate()
-            .for_each(|(c, ((((hist, force), torque), fnm), tot))| {
-                let base = c * PAIR_CHUNK;
-                let mut ch = Chunk {
-                    p,
-                    i: &pi[base..base + hist.len()],
-                    j: &pj[base..base + hist.len()],
-                    hist,
-                    force,
-                    torque,
-                    normal_force: fnm,
-                };
-                *tot = force_chunk(&mut ch, &law, dt, reference_force_cap);
-            });
+            .for_each(
+                |(c, ((((((spring, force), torque), fnm), tot), refs), rolling))| {
+                    let base = c * PAIR_CHUNK;
+                    let mut ch = Chunk {
+                        p,
+                        base,
+                        i: &pi[base..base + spring.len()],
+                        j: &pj[base..base + spring.len()],
+                        spring,
+                        rolling,
+                        references: refs,
+                        force,
+                        torque,
+                        normal_force: fnm,
+                    };
+                    *tot = force_chunk(&mut ch, &law, dt, reference_force_cap);
+                },
+            );
         let mut sum = PairTotals::default();
         self.totals.iter().for_each(|t| sum.add(t));
         sum
@@ -297,15 +429,20 @@ fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f
     let p = ch.p;
     let lanes_apply = matches!(law.params.model, ContactModel::HertzMindlin)
         && law.params.rolling_friction == 0.0;
+    // Pairs still inside a reference overlap take the scalar law.
+    let mut decaying = [false; PAIR_CHUNK];
+    for r in ch.references.iter().filter(|r| r.delta_ref != 0.0) {
+        decaying[r.pair as usize - ch.base] = true;
+    }
     // Branch-free sort into the three lists, so neither law mispredicts a branch per pair.
     let (mut plain, mut special, mut apart) =
         ([0u16; PAIR_CHUNK], [0u16; PAIR_CHUNK], [0u16; PAIR_CHUNK]);
     let (mut n_plain, mut n_special, mut n_apart) = (0, 0, 0);
-    for k in 0..ch.hist.len() {
+    for k in 0..ch.spring.len() {
         let (a, b) = (ch.i[k] as usize, ch.j[k] as usize);
         let reach = p.radius[a] + p.radius[b];
         let near = (p.pos[a] - p.pos[b]).length_squared() < reach * reach;
-        let simple = lanes_apply && ch.hist[k].delta_ref == 0.0;
+        let simple = lanes_apply && !decaying[k];
         plain[n_plain] = k as u16;
         special[n_special] = k as u16;
         apart[n_apart] = k as u16;
@@ -318,11 +455,27 @@ fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f
     for &k in &special[..n_special] {
         let k = k as usize;
         let (a, b) = (ch.i[k] as usize, ch.j[k] as usize);
-        let Some((f, ca, cb)) = pair_force(p, a, b, law, &mut ch.hist[k], dt, reference_force_cap)
-        else {
+        let r = ch.reference_of(k);
+        let mut h = assemble(
+            &ch.spring[k],
+            ch.rolling.get(k),
+            r.map(|r| &ch.references[r]),
+        );
+        let Some((f, ca, cb)) = pair_force(p, a, b, law, &mut h, dt, reference_force_cap) else {
             ch.clear(k);
             continue;
         };
+        ch.spring[k] = Spring {
+            shear: h.shear,
+            tangential_stiffness: h.tangential_stiffness,
+        };
+        if let Some(m) = ch.rolling.get_mut(k) {
+            *m = h.rolling;
+        }
+        if let Some(r) = r {
+            let e = &mut ch.references[r];
+            (e.delta_ref, e.delta_ref_step, e.capped) = (h.delta_ref, h.delta_ref_step, h.capped);
+        }
         ch.force[k] = f.force;
         ch.torque[2 * k] = ca.cross(f.force) + f.rolling_torque;
         ch.torque[2 * k + 1] = cb.cross(-f.force) - f.rolling_torque;
@@ -330,7 +483,7 @@ fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f
         t.reference_j += f.reference_work;
         if f.normal_force > 0.0 || f.force != DVec3::ZERO {
             // Contacts of fragments still being separated are not contacts yet.
-            t.touching += (ch.hist[k].delta_ref == 0.0) as usize;
+            t.touching += (h.delta_ref == 0.0) as usize;
             t.elastic_j += f.elastic_energy;
             t.friction_j += f.friction_dissipation;
             t.viscous_j += f.viscous_dissipation;

@@ -438,11 +438,11 @@ fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f
     let (mut plain, mut special, mut apart) =
         ([0u16; PAIR_CHUNK], [0u16; PAIR_CHUNK], [0u16; PAIR_CHUNK]);
     let (mut n_plain, mut n_special, mut n_apart) = (0, 0, 0);
-    for k in 0..ch.spring.len() {
+    for (k, &dec) in decaying.iter().enumerate().take(ch.spring.len()) {
         let (a, b) = (ch.i[k] as usize, ch.j[k] as usize);
         let reach = p.radius[a] + p.radius[b];
         let near = (p.pos[a] - p.pos[b]).length_squared() < reach * reach;
-        let simple = lanes_apply && !decaying[k];
+        let simple = lanes_apply && !dec;
         plain[n_plain] = k as u16;
         special[n_special] = k as u16;
         apart[n_apart] = k as u16;

@@ -161,22 +161,26 @@ impl GatherContext<'_> {
                 p.omega[i],
                 p.inertial_mass[i],
             );
+            // Did this particle touch any wall in the last step? (Most touch none.)
+            let mut touched = old.get(cur).is_some_and(|o| o.particle as usize == i);
             for (wi, (w, law)) in self.walls.iter().zip(self.laws).enumerate() {
-                // The contact's history, if it touched in the last step.
-                let mut h = ContactHistory::default();
-                if let Some(o) = old.get(cur)
-                    && o.particle as usize == i
-                    && o.wall as usize == wi
-                {
-                    h = o.history;
-                    cur += 1;
-                }
+                // The contact's entry of the last step, if it touched this wall.
+                let had = touched && old[cur].wall as usize == wi;
+                cur += had as usize;
                 let (normal, dist) = w.normal_and_distance(x);
                 let overlap = r - dist;
+                if had {
+                    touched = old.get(cur).is_some_and(|o| o.particle as usize == i);
+                }
                 if overlap <= 0.0 {
                     // Apart: the contact and its history are forgotten.
                     continue;
                 }
+                let mut h = if had {
+                    old[cur - 1].history
+                } else {
+                    ContactHistory::default()
+                };
                 let law = law.as_ref().expect("one law per wall");
                 let (cf, branch) =
                     wall_contact(w, law, normal, overlap, r, v, om, mi, &mut h, self.dt);

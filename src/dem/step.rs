@@ -343,7 +343,7 @@ impl World {
 
     /// Reorders the particles along [`ParticleSet::spatial_order`]; the per-particle arrays and
     /// wall contacts follow. The pair list must be rebuilt next (it still holds old indices).
-    pub fn sort_spatially(&mut self) {
+    fn sort_spatially(&mut self) {
         let order = self.particles.spatial_order();
         self.particles.permute(&order);
         self.force = order.iter().map(|&k| self.force[k]).collect();

@@ -865,3 +865,66 @@ fn damped_oblique_impact_respects_coulomb() {
     );
     assert!(worst <= 1.0 + 1e-9, "|F_t| reached {worst} μF_n");
 }
+
+/// Sorting the particles along the Morton curve (done at each rebuild of a large world)
+/// renumbers them and reorders every sum: the trajectories may differ by rounding only, and
+/// contact histories must follow their particles.
+#[test]
+fn spatial_sorting_changes_only_the_rounding() {
+    use grainbreak::io::packing::parse_packing_text;
+    use grainbreak::protocol::bench::{PEER_PACKING_CSV, bench_world};
+    let rows = parse_packing_text(PEER_PACKING_CSV);
+    let mut sorted = bench_world(&rows, 1);
+    let mut plain = bench_world(&rows, 1);
+    plain.spatial_sort_min = usize::MAX;
+    // A shuffled start, so the sort has work to do (the packing file is in layer order).
+    let n = plain.particles.len();
+    let order: Vec<usize> = (0..n).map(|k| (k * 7919) % n).collect();
+    for w in [&mut sorted, &mut plain] {
+        w.particles.permute(&order);
+        w.force = order.iter().map(|&k| w.force[k]).collect();
+        w.torque = order.iter().map(|&k| w.torque[k]).collect();
+        w.contacts.invalidate();
+        w.update_neighbours();
+    }
+    assert_ne!(
+        sorted.particles.id, plain.particles.id,
+        "the sort renumbered the particles"
+    );
+    for _ in 0..400 {
+        sorted.step().expect("finite");
+        plain.step().expect("finite");
+    }
+    let by_id = |w: &grainbreak::dem::World| {
+        let mut v: Vec<(u64, DVec3, DVec3)> = (0..w.particles.len())
+            .map(|k| {
+                (
+                    w.particles.id[k],
+                    w.particles.pos[k],
+                    w.contacts.gather(k).0,
+                )
+            })
+            .collect();
+        v.sort_by_key(|e| e.0);
+        v
+    };
+    let (a, b) = (by_id(&sorted), by_id(&plain));
+    let r = 4.5e-4;
+    let mut worst = (0.0f64, 0.0f64);
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.0, y.0);
+        worst.0 = worst.0.max((x.1 - y.1).length() / r);
+        worst.1 = worst.1.max((x.2 - y.2).length() / x.2.length().max(1e-3));
+    }
+    println!(
+        "largest position difference {:.1e} radii, force difference {:.1e}",
+        worst.0, worst.1
+    );
+    assert!(worst.0 < 1e-9, "positions differ by {:.1e} radii", worst.0);
+    assert!(worst.1 < 1e-6, "contact forces differ by {:.1e}", worst.1);
+    let (fa, fb) = (sorted.last.wall_force[5].z, plain.last.wall_force[5].z);
+    assert!(
+        (fa - fb).abs() < 1e-9 * fb.abs(),
+        "platen force {fa} against {fb}"
+    );
+}

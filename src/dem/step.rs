@@ -251,6 +251,9 @@ pub struct World {
     /// normal contact force of the previous step (0 = no cap).
     pub reference_force_fraction: f64,
     list_ids: Vec<ParticleHandle>,
+    /// Particles are sorted along a space-filling curve at each Verlet rebuild when there are
+    /// at least this many ([`SORT_MIN_PARTICLES`] by default; `usize::MAX` never sorts).
+    pub spatial_sort_min: usize,
     /// Scratch of the gather, rewritten every step.
     #[serde(skip)]
     chunk_sums: Vec<ChunkSums>,
@@ -282,6 +285,7 @@ impl World {
             timers: StageTimers::default(),
             reference_force_fraction: 0.0,
             list_ids: Vec::new(),
+            spatial_sort_min: SORT_MIN_PARTICLES,
             chunk_sums: Vec::new(),
         };
         w.update_neighbours();
@@ -329,11 +333,11 @@ impl World {
 
     /// Rebuilds the Verlet list when a particle has used up half the skin (or the set changed),
     /// sorting the particles along a space-filling curve first when there are at least
-    /// [`SORT_MIN_PARTICLES`] (fragments are appended at the end, and would otherwise scatter
+    /// `spatial_sort_min` (fragments are appended at the end, and would otherwise scatter
     /// the memory accesses of every stage).
     pub fn update_neighbours(&mut self) {
         if self.contacts.needs_rebuild(&self.particles.pos) {
-            if self.particles.len() >= SORT_MIN_PARTICLES {
+            if self.particles.len() >= self.spatial_sort_min {
                 self.sort_spatially();
             }
             self.contacts.rebuild(&self.particles, &self.list_ids);

@@ -33,7 +33,7 @@ fn default_out_dir() -> PathBuf {
 
 /// Shows a stage's progress on the bar, or without a terminal (logs, CI), where the bar is
 /// hidden, as a line every 50 checks.
-fn progress_reporter(bar: ProgressBar, plain: bool) -> impl FnMut(&StageProgress) {
+fn progress_reporter(bar: ProgressBar, plain: bool) -> impl FnMut(&StageProgress) + Send {
     let mut checks = 0usize;
     move |p: &StageProgress| {
         let what = if p.stage == 0 {
@@ -200,7 +200,8 @@ pub fn run(
         seat(p);
         Ok(())
     };
-    let test = OedometerTest::prepare(&cfg, &grading, pack, &mut seat).map_err(Failure::run)?;
+    let test = rayon::scope(|_| OedometerTest::prepare(&cfg, &grading, pack, &mut seat))
+        .map_err(Failure::run)?;
     packing::write_packing_csv(
         &dir.join("packing_initial.csv"),
         &test.world.particles.pos,
@@ -250,7 +251,9 @@ fn continue_run(
 ) -> Result<(), Failure> {
     let dir = output.dir.clone();
     output.on_progress = Box::new(progress_reporter(bar.clone(), plain_output()));
-    let result = test.run_from(cursor, &mut output);
+    // On a worker of rayon's pool, so each parallel stage of a step starts without waking the
+    // pool from outside (see `protocol::bench::run_bench`).
+    let result = rayon::scope(|_| test.run_from(cursor, &mut output));
     bar.finish_and_clear();
     let wall = output.state().wall_seconds_before + started.elapsed().as_secs_f64();
     let interrupted = output.stop.load(std::sync::atomic::Ordering::SeqCst)

@@ -47,7 +47,7 @@ pub struct RunOutput {
     pub vtk: bool,
     state: OutputState,
     /// Progress callback (progress bar).
-    pub on_progress: Box<dyn FnMut(&StageProgress)>,
+    pub on_progress: Box<dyn FnMut(&StageProgress) + Send>,
     /// Set (by a signal handler) to stop the run at the next equilibrium check.
     pub stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
     /// Wall time between checkpoints inside a stage (`None`: only at recorded states).

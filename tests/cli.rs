@@ -192,3 +192,44 @@ fn small_run_writes_the_contract() {
     ]);
     assert!(Path::new(&again.join("compression.csv")).exists());
 }
+
+#[test]
+fn bench_runs_an_oedometer_packing_and_rejects_a_bad_one() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    // A 4 × 4 layer of two sizes (factor 2) resting on the bottom of a cell on the z axis.
+    let mut csv = String::from("x,y,z,radius\n");
+    for k in 0..16 {
+        let r = if k % 2 == 0 { 1e-3 } else { 0.5e-3 };
+        let (x, y) = (
+            (k % 4) as f64 * 2.2e-3 - 3.3e-3,
+            (k / 4) as f64 * 2.2e-3 - 3.3e-3,
+        );
+        csv += &format!("{x},{y},{r},{r}\n");
+    }
+    let good = dir.path().join("packing.csv");
+    std::fs::write(&good, csv).expect("write");
+    let out = run_ok(&[
+        "bench",
+        "--packing",
+        good.to_str().unwrap(),
+        "--steps",
+        "50",
+        "--warmup",
+        "5",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(out.trim()).expect("one JSON object");
+    assert_eq!(v["particles"], 16);
+    assert_eq!(v["diameter_range_m"][0].as_f64(), Some(1e-3));
+    assert_eq!(v["diameter_range_m"][1].as_f64(), Some(2e-3));
+    assert!(v["contact_steps_per_second"].as_f64().is_some());
+
+    let bad = dir.path().join("below.csv");
+    std::fs::write(&bad, "x,y,z,radius\n0,0,-0.01,0.001\n0.003,0,0.001,0.001\n").expect("write");
+    let (code, err) = run_err(&["bench", "--packing", bad.to_str().unwrap(), "--steps", "5"]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("--packing") && err.contains("bottom at z = 0"),
+        "{err}"
+    );
+}

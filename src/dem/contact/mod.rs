@@ -78,6 +78,30 @@ impl Reference {
     }
 }
 
+/// A pair of particle ids, smaller first.
+type PairKey = (ParticleHandle, ParticleHandle);
+
+/// Sorts `v` by key in place, keeping only the first entry of each key by position (entries
+/// before `n_first` come first); positions break the ties, so the unstable sort gives one answer.
+fn sort_first_wins<T: Copy + Send + Sync>(v: &mut Vec<(PairKey, T)>, n_first: usize) {
+    if v.len() == n_first {
+        // Keys are unique (one entry per old pair).
+        v.par_sort_unstable_by_key(|e| e.0);
+        return;
+    }
+    let mut order: Vec<(PairKey, u32)> =
+        v.iter().enumerate().map(|(k, e)| (e.0, k as u32)).collect();
+    order.par_sort_unstable();
+    order.dedup_by_key(|e| e.0);
+    *v = order.iter().map(|e| v[e.1 as usize]).collect();
+}
+
+/// Position of `key` in the sorted `list`, `u32::MAX` when absent.
+fn find_key<T>(list: &[(PairKey, T)], key: PairKey) -> u32 {
+    list.binary_search_by_key(&key, |e| e.0)
+        .map_or(u32::MAX, |k| k as u32)
+}
+
 /// The full history of a pair from its parts (`rolling` empty when off, `reference` if any).
 #[inline]
 fn assemble(
@@ -162,15 +186,17 @@ impl ContactSet {
     /// Rebuilds the pair list from the current positions, carrying over the history of every
     /// pair that survives (matched by the particles' stable ids).
     pub fn rebuild(&mut self, particles: &ParticleSet, old_ids: &[ParticleHandle]) {
-        // Old histories worth keeping, keyed by ids (allocated once at their exact size, and
-        // sorted in place: this list is the largest allocation of a rebuild).
+        // Old histories worth keeping, keyed by ids: the tangential springs of every live
+        // contact (48 bytes each: this list is the largest allocation of a rebuild, so it is
+        // allocated once at its size and sorted in place), and, apart, the full histories of
+        // the few with a rolling spring or a reference overlap.
         let with_rolling = !self.rolling.is_empty();
         let live = (0..self.len())
             .into_par_iter()
             .filter(|&k| self.history(k) != ContactHistory::default())
             .count();
-        let mut kept: Vec<((ParticleHandle, ParticleHandle), ContactHistory)> =
-            Vec::with_capacity(live + self.seeded.len());
+        let mut kept: Vec<(PairKey, Spring)> = Vec::with_capacity(live + self.seeded.len());
+        let mut extras: Vec<(PairKey, ContactHistory)> = Vec::new();
         let mut r = 0;
         for k in 0..self.len() {
             while r < self.references.len() && (self.references[r].pair as usize) < k {
@@ -180,25 +206,24 @@ impl ContactSet {
             let h = assemble(&self.spring[k], self.rolling.get(k), reference);
             if h != ContactHistory::default() {
                 let (ia, ib) = (old_ids[self.i[k] as usize], old_ids[self.j[k] as usize]);
-                kept.push(((ia.min(ib), ia.max(ib)), h));
+                let key = (ia.min(ib), ia.max(ib));
+                kept.push((key, self.spring[k]));
+                if h.rolling != DVec3::ZERO || reference.is_some_and(Reference::active) {
+                    extras.push((key, h));
+                }
             }
         }
-        let n_old = kept.len();
-        kept.append(&mut self.seeded);
-        // Where a pair has both, the old history wins: the tie is broken by the position, so
-        // the in-place (unstable) sort still gives one answer.
-        if kept.len() > n_old {
-            let mut order: Vec<(ParticleHandle, ParticleHandle, u32)> = kept
-                .iter()
-                .enumerate()
-                .map(|(k, e)| (e.0.0, e.0.1, k as u32))
-                .collect();
-            order.par_sort_unstable();
-            order.dedup_by_key(|e| (e.0, e.1));
-            kept = order.iter().map(|e| kept[e.2 as usize]).collect();
-        } else {
-            kept.par_sort_unstable_by_key(|e| e.0);
+        let (n_kept, n_extras) = (kept.len(), extras.len());
+        for (key, h) in std::mem::take(&mut self.seeded) {
+            let spring = Spring {
+                shear: h.shear,
+                tangential_stiffness: h.tangential_stiffness,
+            };
+            kept.push((key, spring));
+            extras.push((key, h));
         }
+        sort_first_wins(&mut kept, n_kept);
+        sort_first_wins(&mut extras, n_extras);
         // Free the old list before the new one is built: it would double the peak memory.
         for v in [
             &mut self.i,
@@ -217,46 +242,48 @@ impl ContactSet {
 
         let pairs = detection::find_pairs(&particles.pos, &particles.radius, self.skin);
         let ids = &particles.id;
-        // Index into `kept` of each new pair's history (u32::MAX: a new contact).
-        let found: Vec<u32> = pairs
+        let key = |&(a, b): &(u32, u32)| {
+            let (ia, ib) = (ids[a as usize], ids[b as usize]);
+            (ia.min(ib), ia.max(ib))
+        };
+        // Each new pair takes its old spring, if it had one (a new contact starts at rest).
+        self.spring = pairs
             .par_iter()
-            .map(|&(a, b)| {
-                let (ia, ib) = (ids[a as usize], ids[b as usize]);
-                let key = (ia.min(ib), ia.max(ib));
-                kept.binary_search_by_key(&key, |e| e.0)
-                    .map_or(u32::MAX, |k| k as u32)
+            .map(|pair| {
+                let k = find_key(&kept, key(pair)) as usize;
+                kept.get(k).map(|e| e.1).unwrap_or_default()
             })
             .collect();
-        let history = |k: u32| kept.get(k as usize).map(|e| e.1).unwrap_or_default();
-        self.spring = found
-            .par_iter()
-            .map(|&k| {
-                let h = history(k);
-                Spring {
-                    shear: h.shear,
-                    tangential_stiffness: h.tangential_stiffness,
-                }
-            })
-            .collect();
-        if with_rolling {
-            self.rolling = found.par_iter().map(|&k| history(k).rolling).collect();
-        }
-        self.references = found
-            .iter()
-            .enumerate()
-            .filter_map(|(p, &k)| {
-                let h = history(k);
-                let r = Reference {
-                    pair: p as u32,
-                    delta_ref: h.delta_ref,
-                    delta_ref_step: h.delta_ref_step,
-                    capped: h.capped,
-                };
-                r.active().then_some(r)
-            })
-            .collect();
-        drop(found);
         drop(kept);
+        let extra = |pair: &(u32, u32)| -> ContactHistory {
+            if extras.is_empty() {
+                return ContactHistory::default();
+            }
+            extras
+                .get(find_key(&extras, key(pair)) as usize)
+                .map(|e| e.1)
+                .unwrap_or_default()
+        };
+        if with_rolling {
+            self.rolling = pairs.par_iter().map(|pair| extra(pair).rolling).collect();
+        }
+        if !extras.is_empty() {
+            self.references = pairs
+                .iter()
+                .enumerate()
+                .filter_map(|(p, pair)| {
+                    let h = extra(pair);
+                    let r = Reference {
+                        pair: p as u32,
+                        delta_ref: h.delta_ref,
+                        delta_ref_step: h.delta_ref_step,
+                        capped: h.capped,
+                    };
+                    r.active().then_some(r)
+                })
+                .collect();
+        }
+        drop(extras);
         self.i = pairs.iter().map(|p| p.0).collect();
         self.j = pairs.iter().map(|p| p.1).collect();
         let np = pairs.len();

@@ -1,4 +1,5 @@
-//! Velocity Verlet, Cundall's local damping and the critical time step.
+//! Velocity Verlet (its first half kick and drift; the second half kick is done by the gather
+//! stage of `World::step`), Cundall's local damping and the critical time step.
 
 use crate::dem::materials::{ContactModel, Material, rayleigh_time_step};
 use crate::dem::particles::ParticleSet;
@@ -18,20 +19,6 @@ pub fn kick_drift(p: &mut ParticleSet, force: &[DVec3], torque: &[DVec3], dt: f6
             *v += *f * (h / m);
             *w += *t * (h / i);
             *x += *v * dt;
-        });
-}
-
-/// Second half of velocity Verlet: `v += a dt/2`, `ω += α dt/2`.
-pub fn kick(p: &mut ParticleSet, force: &[DVec3], torque: &[DVec3], dt: f64) {
-    let h = 0.5 * dt;
-    p.vel
-        .par_iter_mut()
-        .zip(p.omega.par_iter_mut())
-        .zip(force.par_iter().zip(torque.par_iter()))
-        .zip(p.inertial_mass.par_iter().zip(p.inertia.par_iter()))
-        .for_each(|(((v, w), (f, t)), (m, i))| {
-            *v += *f * (h / m);
-            *w += *t * (h / i);
         });
 }
 

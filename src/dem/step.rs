@@ -2,7 +2,7 @@
 
 use crate::dem::contact::law::{ContactHistory, ContactLaw};
 use crate::dem::contact::{ContactSet, PairTotals};
-use crate::dem::integrator::{kick, kick_drift, local_damping};
+use crate::dem::integrator::{kick_drift, local_damping};
 use crate::dem::materials::PairParameters;
 use crate::dem::particles::{ParticleHandle, ParticleSet};
 use crate::dem::walls::{Wall, WallContact, WallContacts, wall_contact};
@@ -88,7 +88,7 @@ pub struct StageTimers {
     pub neighbours: Duration,
     /// Particle–particle force law.
     pub pair_forces: Duration,
-    /// Wall forces, gather per particle, gravity, local damping.
+    /// Wall forces, gather per particle, gravity, local damping, second half kick.
     pub walls_gather: Duration,
 }
 
@@ -133,6 +133,8 @@ struct GatherContext<'a> {
     gravity: DVec3,
     alpha: f64,
     dt: f64,
+    /// Half the time step for the second half kick, s (0: no kick).
+    half_dt: f64,
 }
 
 impl GatherContext<'_> {
@@ -140,11 +142,14 @@ impl GatherContext<'_> {
     /// damping), written to `force` and `torque`. The chunk's wall contacts of the last step
     /// are `old`; this step's are pushed to `new`, in the same order (particle, then wall).
     /// Returns the chunk's sums.
+    #[allow(clippy::too_many_arguments)]
     fn gather_chunk(
         &self,
         c: usize,
         force: &mut [DVec3],
         torque: &mut [DVec3],
+        vel: &mut [DVec3],
+        omega: &mut [DVec3],
         old: &[WallContact],
         new: &mut Vec<WallContact>,
     ) -> ChunkSums {
@@ -154,13 +159,7 @@ impl GatherContext<'_> {
         for k in 0..force.len() {
             let i = c * PARTICLE_CHUNK + k;
             let (mut f, mut t) = self.contacts.gather(i);
-            let (x, r, v, om, mi) = (
-                p.pos[i],
-                p.radius[i],
-                p.vel[i],
-                p.omega[i],
-                p.inertial_mass[i],
-            );
+            let (x, r, v, om, mi) = (p.pos[i], p.radius[i], vel[k], omega[k], p.inertial_mass[i]);
             // Did this particle touch any wall in the last step? (Most touch none.)
             let mut touched = old.get(cur).is_some_and(|o| o.particle as usize == i);
             for (wi, (w, law)) in self.walls.iter().zip(self.laws).enumerate() {
@@ -213,6 +212,12 @@ impl GatherContext<'_> {
             s.local_damping += local_damping(&mut t, om, self.alpha);
             force[k] = f;
             torque[k] = t;
+            // The second half kick of velocity Verlet, here rather than in a pass of its own:
+            // nothing after this reads the particle's velocity in this step.
+            if self.half_dt > 0.0 {
+                vel[k] += f * (self.half_dt / mi);
+                omega[k] += t * (self.half_dt / p.inertia[i]);
+            }
         }
         s
     }
@@ -298,8 +303,8 @@ impl World {
     /// 1. `integrate`: half kick, drift, move the walls;
     /// 2. `update_neighbours`: rebuild the Verlet list if the skin is used up;
     /// 3. `compute_pair_forces`: particle–particle force law, per pair;
-    /// 4. `gather_forces`: wall contacts, sum per particle in a fixed order, gravity, local damping;
-    /// 5. `kick`: second half kick.
+    /// 4. `gather_forces`: wall contacts, sum per particle in a fixed order, gravity, local
+    ///    damping, and the second half kick of each particle once its force is known.
     pub fn step(&mut self) -> Result<(), DemFault> {
         let dt = self.solver.dt;
         let t0 = Instant::now();
@@ -315,7 +320,6 @@ impl World {
         let t3 = Instant::now();
         let res = self.gather_forces(dt);
         let t4 = Instant::now();
-        kick(&mut self.particles, &self.force, &self.torque, dt);
         // Boundary work, trapezoidal in the wall force.
         for (k, w) in self.walls.iter().enumerate() {
             self.energy.boundary_work_j +=
@@ -380,6 +384,9 @@ impl World {
         for (l, w) in laws.iter_mut().zip(&self.walls) {
             *l = Some(ContactLaw::new(&w.params));
         }
+        // Velocities are taken out of the particle set while the stage writes them (the kick).
+        let mut vel = std::mem::take(&mut self.particles.vel);
+        let mut omega = std::mem::take(&mut self.particles.omega);
         let ctx = GatherContext {
             p: &self.particles,
             walls: &self.walls,
@@ -388,16 +395,21 @@ impl World {
             gravity: self.solver.gravity,
             alpha: self.solver.local_damping,
             dt,
+            half_dt: 0.5 * dt,
         };
         self.force
             .par_chunks_mut(PARTICLE_CHUNK)
             .zip(self.torque.par_chunks_mut(PARTICLE_CHUNK))
+            .zip(vel.par_chunks_mut(PARTICLE_CHUNK))
+            .zip(omega.par_chunks_mut(PARTICLE_CHUNK))
             .zip(self.chunk_sums.par_iter_mut())
             .zip(self.wall_contacts.buffers(n))
             .enumerate()
-            .for_each(|(c, (((f, t), s), (old, new)))| {
-                *s = ctx.gather_chunk(c, f, t, old, new);
+            .for_each(|(c, (((((f, t), v), om), s), (old, new)))| {
+                *s = ctx.gather_chunk(c, f, t, v, om, old, new);
             });
+        self.particles.vel = vel;
+        self.particles.omega = omega;
         self.wall_contacts.swap();
         let mut tot = ChunkSums::default();
         for s in &self.chunk_sums {

@@ -6,6 +6,7 @@
 use crate::dem::materials::{ContactModel, Material, PairParameters};
 use crate::dem::{ParticleSet, SolverParameters, Wall, World};
 use crate::math::DVec3;
+use crate::protocol::oedometer::{Cell, TOP};
 use std::time::Instant;
 
 /// The benchmark's packing, `x,y,z,radius` (copied from `../shared/peers/common/packing.csv`).
@@ -50,21 +51,16 @@ pub struct BenchResult {
 
 /// Builds the benchmark world from `x,y,z,radius` rows (tiled `tiles × tiles` times in x–y).
 pub fn bench_world(rows: &[[f64; 4]], tiles: usize) -> World {
-    let rho = 2650.0;
     let mut p = ParticleSet::default();
     for tx in 0..tiles {
         for ty in 0..tiles {
             let off = DVec3::new(tx as f64 * BOX_SIDE_M, ty as f64 * BOX_SIDE_M, 0.0);
             for r in rows {
-                p.push(DVec3::new(r[0], r[1], r[2]) + off, r[3], rho);
+                p.push(DVec3::new(r[0], r[1], r[2]) + off, r[3], PEER_DENSITY_KG_M3);
             }
         }
     }
-    let m = Material {
-        youngs_modulus_pa: 1e8,
-        poisson_ratio: 0.25,
-    };
-    let params = PairParameters::new(ContactModel::HertzMindlin, &m, &m, 0.5, 0.5, 0.0);
+    let params = peer_contact_law();
     let l = BOX_SIDE_M * tiles as f64;
     let plane = |name: &str, point: DVec3, normal: DVec3, v: f64| Wall {
         velocity: DVec3::new(0.0, 0.0, v),
@@ -92,21 +88,42 @@ pub fn bench_world(rows: &[[f64; 4]], tiles: usize) -> World {
     World::new(p, walls, params, solver)
 }
 
+/// Grain density of the peer problem, kg/m³.
+pub const PEER_DENSITY_KG_M3: f64 = 2650.0;
+/// Grain material of the peer problem (soft, so the benchmark stays short).
+pub const PEER_MATERIAL: Material = Material {
+    youngs_modulus_pa: 1e8,
+    poisson_ratio: 0.25,
+};
+
+/// The peer problem's contact law, for grains and walls alike: Hertz–Mindlin, μ = 0.5,
+/// restitution 0.5, no rolling resistance.
+pub fn peer_contact_law() -> PairParameters {
+    PairParameters::new(
+        ContactModel::HertzMindlin,
+        &PEER_MATERIAL,
+        &PEER_MATERIAL,
+        0.5,
+        0.5,
+        0.0,
+    )
+}
+
 /// Builds a benchmark world from an oedometer packing made by `grainbreak run`
 /// (`packing_initial.csv`: cell axis on x = y = 0, bottom at z = 0), with the peer problem's
-/// material and contact law: a ring through the outermost grain, a bottom and a top platen on
-/// the highest grain. The skin is 0.1 of the smallest diameter (the run's default), the time
-/// step the same fraction of the smallest grain's Rayleigh time as the peer problem's
-/// (1e-6 s against 1.25e-5 s for its smallest grains, of 0.45 mm radius: 0.08), and the platen moves 2e-5 smallest diameters per step,
-/// as in the peer problem. Errors name the problem with the packing.
+/// material and contact law, in the oedometer cell with its ring through the outermost grain
+/// and its top platen on the highest. The skin is 0.1 of the smallest diameter (the run's
+/// default). The time step is the same fraction of the smallest grain's Rayleigh time as the
+/// peer problem's (1e-6 s against 1.25e-5 s for its smallest grains, of 0.45 mm radius: 0.08),
+/// and the platen moves 2e-5 smallest diameters per step, as in the peer problem. Errors name
+/// the problem with the packing.
 pub fn packing_world(pos: &[DVec3], radius: &[f64]) -> Result<World, String> {
-    let rho = 2650.0;
     if pos.len() < 2 {
         return Err(format!("{} grains: at least 2 are needed", pos.len()));
     }
     let mut p = ParticleSet::default();
     for (&x, &r) in pos.iter().zip(radius) {
-        p.push(x, r, rho);
+        p.push(x, r, PEER_DENSITY_KG_M3);
     }
     let (r_min, _) = p.radius_range();
     let ring = pos
@@ -129,29 +146,16 @@ pub fn packing_world(pos: &[DVec3], radius: &[f64]) -> Result<World, String> {
             "the lowest grain reaches z = {low:e} m: an oedometer packing has its bottom at z = 0"
         ));
     }
-    let m = Material {
-        youngs_modulus_pa: 1e8,
-        poisson_ratio: 0.25,
+    let params = peer_contact_law();
+    let dt =
+        0.08 * crate::dem::materials::rayleigh_time_step(r_min, PEER_DENSITY_KG_M3, &PEER_MATERIAL);
+    let cell = Cell {
+        radius_m: ring,
+        ring: params,
+        platen: params,
     };
-    let params = PairParameters::new(ContactModel::HertzMindlin, &m, &m, 0.5, 0.5, 0.0);
-    let dt = 0.08 * crate::dem::materials::rayleigh_time_step(r_min, rho, &m);
-    let walls = vec![
-        Wall::plane("bottom", DVec3::ZERO, DVec3::Z, params),
-        Wall {
-            velocity: DVec3::new(0.0, 0.0, -2e-5 * 2.0 * r_min / dt),
-            ..Wall::plane("top", DVec3::new(0.0, 0.0, top), -DVec3::Z, params)
-        },
-        Wall {
-            name: "ring".into(),
-            shape: crate::dem::WallShape::CylinderInside {
-                center_x: 0.0,
-                center_y: 0.0,
-                radius: ring,
-            },
-            velocity: DVec3::ZERO,
-            params,
-        },
-    ];
+    let mut walls = cell.walls(top);
+    walls[TOP].velocity = DVec3::new(0.0, 0.0, -2e-5 * 2.0 * r_min / dt);
     let solver = SolverParameters {
         dt,
         gravity: DVec3::new(0.0, 0.0, -9.81),

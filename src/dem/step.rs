@@ -132,9 +132,8 @@ struct GatherContext<'a> {
     contacts: &'a ContactSet,
     gravity: DVec3,
     alpha: f64,
+    /// Time step, s (0 when the forces are only evaluated: no kick).
     dt: f64,
-    /// Half the time step for the second half kick, s (0: no kick).
-    half_dt: f64,
 }
 
 impl GatherContext<'_> {
@@ -214,9 +213,10 @@ impl GatherContext<'_> {
             torque[k] = t;
             // The second half kick of velocity Verlet, here rather than in a pass of its own:
             // nothing after this reads the particle's velocity in this step.
-            if self.half_dt > 0.0 {
-                vel[k] += f * (self.half_dt / mi);
-                omega[k] += t * (self.half_dt / p.inertia[i]);
+            if self.dt > 0.0 {
+                let h = 0.5 * self.dt;
+                vel[k] += f * (h / mi);
+                omega[k] += t * (h / p.inertia[i]);
             }
         }
         s
@@ -395,7 +395,6 @@ impl World {
             gravity: self.solver.gravity,
             alpha: self.solver.local_damping,
             dt,
-            half_dt: 0.5 * dt,
         };
         self.force
             .par_chunks_mut(PARTICLE_CHUNK)

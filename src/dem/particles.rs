@@ -62,27 +62,23 @@ impl ParticleSet {
 
     /// Keeps the particles for which `keep[i]` is true, preserving order.
     pub fn retain(&mut self, keep: &[bool]) {
-        fn filter<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
-            let mut k = keep.iter();
-            v.retain(|_| *k.next().unwrap_or(&false));
-        }
-        filter(&mut self.id, keep);
-        filter(&mut self.pos, keep);
-        filter(&mut self.vel, keep);
-        filter(&mut self.omega, keep);
-        filter(&mut self.radius, keep);
-        filter(&mut self.mass, keep);
-        filter(&mut self.inertial_mass, keep);
-        filter(&mut self.inertia, keep);
-        filter(&mut self.generation, keep);
+        let kept: Vec<usize> = (0..self.len())
+            .filter(|&i| keep.get(i) == Some(&true))
+            .collect();
+        self.select(&kept);
     }
 
     /// Reorders the particles: new particle `k` is old particle `order[k]` (a permutation).
     pub fn permute(&mut self, order: &[usize]) {
+        assert_eq!(order.len(), self.len(), "a permutation of every particle");
+        self.select(order);
+    }
+
+    /// New particle `k` is old particle `order[k]`, in every array.
+    fn select(&mut self, order: &[usize]) {
         fn apply<T: Copy>(v: &mut Vec<T>, order: &[usize]) {
             *v = order.iter().map(|&k| v[k]).collect();
         }
-        assert_eq!(order.len(), self.len(), "a permutation of every particle");
         apply(&mut self.id, order);
         apply(&mut self.pos, order);
         apply(&mut self.vel, order);

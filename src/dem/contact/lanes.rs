@@ -410,52 +410,36 @@ mod tests {
         ));
         let n = 3 * LANES + 5;
         let (p, i, j, h0) = pairs(n, 7);
-        let (mut hist, mut force, mut torque, mut fnm) = (
-            h0.clone(),
-            vec![DVec3::ZERO; n],
-            vec![DVec3::ZERO; 2 * n],
-            vec![0.0; n],
-        );
-        let mut ch = Chunk {
-            p: &p,
-            base: 0,
-            i: &i,
-            j: &j,
-            spring: &mut hist,
-            rolling: &mut [],
-            references: &mut [],
-            force: &mut force,
-            torque: &mut torque,
-            normal_force: &mut fnm,
-        };
         let idx: Vec<u16> = (0..n as u16).collect();
-        let mut t = PairTotals::default();
-        plain_pairs(&mut ch, &idx, &law, 1e-7, &mut t);
-        // The portable build of the kernel gives the same bits as the dispatched one.
-        let (mut hist2, mut force2, mut torque2, mut fnm2) = (
-            h0.clone(),
-            vec![DVec3::ZERO; n],
-            vec![DVec3::ZERO; 2 * n],
-            vec![0.0; n],
-        );
-        let mut ch2 = Chunk {
-            p: &p,
-            base: 0,
-            i: &i,
-            j: &j,
-            spring: &mut hist2,
-            rolling: &mut [],
-            references: &mut [],
-            force: &mut force2,
-            torque: &mut torque2,
-            normal_force: &mut fnm2,
+        type Kernel = fn(&mut Chunk, &[u16], &ContactLaw, f64, &mut PairTotals);
+        // Every pair of the set through `kernel`: springs, forces, torques, normal forces, totals.
+        let run = |kernel: Kernel| {
+            let (mut spring, mut force, mut torque, mut fnm) = (
+                h0.clone(),
+                vec![DVec3::ZERO; n],
+                vec![DVec3::ZERO; 2 * n],
+                vec![0.0; n],
+            );
+            let mut t = PairTotals::default();
+            let mut ch = Chunk {
+                p: &p,
+                base: 0,
+                i: &i,
+                j: &j,
+                spring: &mut spring,
+                rolling: &mut [],
+                references: &mut [],
+                force: &mut force,
+                torque: &mut torque,
+                normal_force: &mut fnm,
+            };
+            kernel(&mut ch, &idx, &law, 1e-7, &mut t);
+            (spring, force, torque, fnm, t)
         };
-        let mut t2 = PairTotals::default();
-        plain_pairs_body(&mut ch2, &idx, &law, 1e-7, &mut t2);
-        assert_eq!(
-            (&hist, &force, &torque, &fnm, t),
-            (&hist2, &force2, &torque2, &fnm2, t2)
-        );
+        let dispatched = run(plain_pairs);
+        // The portable build of the kernel gives the same bits as the dispatched one.
+        assert_eq!(dispatched, run(plain_pairs_body));
+        let (hist, force, torque, fnm, t) = dispatched;
 
         let mut expect = PairTotals::default();
         let (mut sliding, mut stuck) = (0, 0);

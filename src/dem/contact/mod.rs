@@ -191,26 +191,15 @@ impl ContactSet {
         // allocated once at its size and sorted in place), and, apart, the full histories of
         // the few with a rolling spring or a reference overlap.
         let with_rolling = !self.rolling.is_empty();
-        let live = (0..self.len())
-            .into_par_iter()
-            .filter(|&k| self.history(k) != ContactHistory::default())
-            .count();
+        let live = self.live_histories().count();
         let mut kept: Vec<(PairKey, Spring)> = Vec::with_capacity(live + self.seeded.len());
         let mut extras: Vec<(PairKey, ContactHistory)> = Vec::new();
-        let mut r = 0;
-        for k in 0..self.len() {
-            while r < self.references.len() && (self.references[r].pair as usize) < k {
-                r += 1;
-            }
-            let reference = self.references.get(r).filter(|e| e.pair as usize == k);
-            let h = assemble(&self.spring[k], self.rolling.get(k), reference);
-            if h != ContactHistory::default() {
-                let (ia, ib) = (old_ids[self.i[k] as usize], old_ids[self.j[k] as usize]);
-                let key = (ia.min(ib), ia.max(ib));
-                kept.push((key, self.spring[k]));
-                if h.rolling != DVec3::ZERO || reference.is_some_and(Reference::active) {
-                    extras.push((key, h));
-                }
+        for (k, h, reference) in self.live_histories() {
+            let (ia, ib) = (old_ids[self.i[k] as usize], old_ids[self.j[k] as usize]);
+            let key = (ia.min(ib), ia.max(ib));
+            kept.push((key, self.spring[k]));
+            if h.rolling != DVec3::ZERO || reference.is_some_and(Reference::active) {
+                extras.push((key, h));
             }
         }
         let (n_kept, n_extras) = (kept.len(), extras.len());
@@ -315,6 +304,20 @@ impl ContactSet {
         self.reference_pos = particles.pos.clone();
         self.totals = vec![PairTotals::default(); np.div_ceil(PAIR_CHUNK)];
         self.rebuilds += 1;
+    }
+
+    /// The pairs whose history is not the default, in pair order: index, full history and
+    /// reference overlap (if any).
+    fn live_histories(&self) -> impl Iterator<Item = (usize, ContactHistory, Option<&Reference>)> {
+        let mut r = 0;
+        (0..self.len()).filter_map(move |k| {
+            while r < self.references.len() && (self.references[r].pair as usize) < k {
+                r += 1;
+            }
+            let reference = self.references.get(r).filter(|e| e.pair as usize == k);
+            let h = assemble(&self.spring[k], self.rolling.get(k), reference);
+            (h != ContactHistory::default()).then_some((k, h, reference))
+        })
     }
 
     /// Makes the next [`ContactSet::needs_rebuild`] answer yes.

@@ -165,11 +165,14 @@ impl GatherContext<'_> {
                 // The contact's entry of the last step, if it touched this wall.
                 let had = touched && old[cur].wall as usize == wi;
                 cur += had as usize;
-                let (normal, dist) = w.normal_and_distance(x);
-                let overlap = r - dist;
                 if had {
                     touched = old.get(cur).is_some_and(|o| o.particle as usize == i);
                 }
+                if w.clear_of(x, r) {
+                    continue;
+                }
+                let (normal, dist) = w.normal_and_distance(x);
+                let overlap = r - dist;
                 if overlap <= 0.0 {
                     // Apart: the contact and its history are forgotten.
                     continue;

@@ -66,6 +66,28 @@ impl Wall {
         }
     }
 
+    /// True when a sphere (centre `x`, radius `r`, m) surely does not touch the wall: a test
+    /// cheaper than [`Wall::normal_and_distance`] (no root, no division) for the many grains far
+    /// from the ring, and never true of a sphere that overlaps it. Planes answer false: their
+    /// distance is as cheap as any test.
+    #[inline]
+    pub fn clear_of(&self, x: DVec3, r: f64) -> bool {
+        match self.shape {
+            WallShape::Plane { .. } => false,
+            WallShape::CylinderInside {
+                center_x,
+                center_y,
+                radius,
+            } => {
+                let inner = radius - r;
+                let (dx, dy) = (x.x - center_x, x.y - center_y);
+                // The margin (1e-9 relative) keeps spheres within rounding of the ring for the
+                // exact test.
+                inner > 0.0 && dx * dx + dy * dy < inner * inner * (1.0 - 1e-9)
+            }
+        }
+    }
+
     /// Unit normal (into the domain) at the point nearest to `x` and the signed distance, m.
     #[inline]
     pub fn normal_and_distance(&self, x: DVec3) -> (DVec3, f64) {
@@ -255,5 +277,55 @@ impl WallContacts {
     /// Makes the lists written through [`WallContacts::buffers`] current.
     pub fn swap(&mut self) {
         std::mem::swap(&mut self.lists, &mut self.spare);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::materials::{ContactModel, Material};
+    use rand::{RngExt, SeedableRng};
+
+    #[test]
+    fn clear_of_the_ring_only_when_apart() {
+        let m = Material {
+            youngs_modulus_pa: 7e10,
+            poisson_ratio: 0.3,
+        };
+        let params = PairParameters::new(ContactModel::HertzMindlin, &m, &m, 0.5, 0.5, 0.0);
+        let ring = Wall {
+            name: "ring".into(),
+            shape: WallShape::CylinderInside {
+                center_x: 1e-3,
+                center_y: -2e-3,
+                radius: 5e-3,
+            },
+            velocity: DVec3::ZERO,
+            params,
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let touching = (0..200_000)
+            .filter(|&k| {
+                let r = rng.random_range(1e-5..1e-3);
+                // Half of the spheres within a few rounding steps of touching the ring.
+                let rho = if k % 2 == 0 {
+                    rng.random_range(0.0..5e-3)
+                } else {
+                    (5e-3 - r) * (1.0 + rng.random_range(-1e-12..1e-12))
+                };
+                let a = rng.random_range(0.0..std::f64::consts::TAU);
+                let x = DVec3::new(1e-3 + rho * a.cos(), -2e-3 + rho * a.sin(), 0.3);
+                let overlaps = r - ring.normal_and_distance(x).1 > 0.0;
+                assert!(!(overlaps && ring.clear_of(x, r)), "sphere {k} overlaps");
+                // It saves work: every sphere clear of the ring by more than the margin passes.
+                if 5e-3 - r - rho > 1e-8 * 5e-3 {
+                    assert!(ring.clear_of(x, r), "sphere {k} is clear");
+                }
+                overlaps
+            })
+            .count();
+        assert!(touching > 1_000, "{touching} touching");
+        let floor = Wall::plane("bottom", DVec3::ZERO, DVec3::Z, params);
+        assert!(!floor.clear_of(DVec3::new(0.0, 0.0, 1.0), 1e-3));
     }
 }

@@ -187,3 +187,29 @@ fn frictionless_monodisperse_packing_fraction() {
     );
     assert!((phi - 0.64).abs() < 0.02, "solid fraction {phi}");
 }
+
+/// `sample.preparation_friction` sets the first attempt's friction, and more preparation
+/// friction packs looser (the order the bisection relies on).
+#[test]
+fn first_preparation_friction_is_the_configured_one() {
+    let prepare = |first: f64| {
+        let mut c = small_config(150, 0.5, &[1e5]);
+        c.sample.preparation_friction = first;
+        c.validate().unwrap();
+        let g = GradingCurve::uniform(c.sample.grading.d_min_m, c.sample.grading.d_max_m);
+        let t = OedometerTest::prepare(&c, &g, None, &mut |_| Ok(())).unwrap();
+        t.preparation.attempts
+    };
+    let densest = prepare(0.0);
+    let loose = prepare(0.4);
+    assert_eq!(densest.len(), 1);
+    assert_eq!(loose.len(), 1);
+    assert_eq!(densest[0].0, 0.02);
+    assert_eq!(loose[0].0, 0.4);
+    assert!(
+        loose[0].1 > densest[0].1 + 0.02,
+        "e {} at friction 0.4 against {} at 0.02",
+        loose[0].1,
+        densest[0].1
+    );
+}

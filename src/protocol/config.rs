@@ -151,6 +151,9 @@ pub struct SampleConfig {
     pub void_ratio_tolerance: f64,
     /// Preparation attempts (bisection on the preparation friction) before accepting the closest.
     pub preparation_attempts: usize,
+    /// Preparation friction of the first attempt; 0 = the lowest (0.02), which gives the
+    /// densest sample. A value known to come near a loose target saves the attempts between.
+    pub preparation_friction: f64,
     /// Grading.
     pub grading: GradingConfig,
 }
@@ -162,6 +165,7 @@ impl Default for SampleConfig {
             initial_void_ratio: 0.70,
             void_ratio_tolerance: 0.01,
             preparation_attempts: 4,
+            preparation_friction: 0.0,
             grading: GradingConfig::default(),
         }
     }
@@ -604,6 +608,13 @@ impl Config {
                 "an integer from 1 to 20",
             ));
         }
+        if !(0.0..=self.material.friction).contains(&s.preparation_friction) {
+            return Err(bad(
+                "sample.preparation_friction",
+                s.preparation_friction,
+                "0 <= value <= material.friction (0 = start at the lowest, 0.02)",
+            ));
+        }
         let g = &s.grading;
         match g.kind {
             GradingKind::Uniform => {
@@ -923,6 +934,10 @@ mod tests {
         assert!(err("[material]\nfrictio = 0.5\n").contains("unknown field `frictio`"));
         assert!(err("[material]\nrestitution = 0\n").contains("0 < value <= 1"));
         assert!(err("[sample]\nn_particles = 1\n").contains("sample.n_particles"));
+        assert!(
+            err("[sample]\npreparation_friction = 0.6\n")
+                .contains("sample.preparation_friction = 0.6")
+        );
         assert!(err("[loading]\nstart_pa = 1e6\nmax_pa = 1e5\n").contains("loading.max_pa"));
         assert!(err("[loading]\nunload_pa = [1e6, 5e6]\n").contains("loading.unload_pa[1]"));
         assert!(err("[contact]\nmodel = \"hooke\"\n").contains("unknown variant `hooke`"));

@@ -429,6 +429,7 @@ impl OedometerTest {
                     target_void_ratio: c.sample.initial_void_ratio,
                     tolerance: c.sample.void_ratio_tolerance,
                     attempts: c.sample.preparation_attempts,
+                    first_friction: c.sample.preparation_friction,
                     seating_pa: seating,
                     friction: c.material.friction,
                     solver,

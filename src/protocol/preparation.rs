@@ -20,6 +20,11 @@ use crate::math::DVec3;
 use rand::{Rng, RngExt};
 use std::f64::consts::PI;
 
+/// Lowest preparation friction. Frictionless packings are marginally stable and take very long
+/// to settle; this floor keeps the densest attempt quick at a void ratio within about 0.01 of
+/// the frictionless one.
+pub const MIN_PREPARATION_FRICTION: f64 = 0.02;
+
 /// Solid fraction at which grains are placed before they grow.
 pub const PLACEMENT_SOLID_FRACTION: f64 = 0.25;
 
@@ -131,6 +136,8 @@ pub struct PreparationPlan<'a> {
     pub tolerance: f64,
     /// Attempts.
     pub attempts: usize,
+    /// Preparation friction of the first attempt (0 = the lowest, [`MIN_PREPARATION_FRICTION`]).
+    pub first_friction: f64,
     /// Seating stress, Pa.
     pub seating_pa: f64,
     /// True interparticle friction.
@@ -175,9 +182,6 @@ pub fn prepare(
         .cbrt()
         .min(0.8);
     const PREPARATION_SPEEDUP: f64 = 50.0;
-    // Frictionless packings are marginally stable and take very long to settle; this floor keeps
-    // the densest attempt quick at a void ratio within about 0.01 of the frictionless one.
-    const MIN_PREPARATION_FRICTION: f64 = 0.02;
     let radii: Vec<f64> = plan.diameters.iter().map(|d| 0.5 * d).collect();
     let mut order: Vec<usize> = (0..radii.len()).collect();
     order.sort_by(|&a, &b| radii[b].total_cmp(&radii[a]));
@@ -279,11 +283,15 @@ pub fn prepare(
         Ok((w, e, steps))
     };
 
-    // Nearly frictionless first: the densest this protocol makes. Then bisection on
-    // [MIN_PREPARATION_FRICTION, μ]. An attempt that cannot settle (a loose packing that keeps
-    // collapsing) counts as too loose.
+    // Nearly frictionless first (the densest this protocol makes) unless the plan names a first
+    // friction. Then bisection on [MIN_PREPARATION_FRICTION, μ]. An attempt that cannot settle
+    // (a loose packing that keeps collapsing) counts as too loose.
     let (mut lo, mut hi) = (MIN_PREPARATION_FRICTION.min(plan.friction), plan.friction);
-    let mut mu = lo;
+    let mut mu = if plan.first_friction > 0.0 {
+        plan.first_friction.clamp(lo, hi)
+    } else {
+        lo
+    };
     let mut best: Option<(World, f64, f64)> = None;
     let mut tried = Vec::new();
     let mut steps = 0;

@@ -304,3 +304,55 @@ fn output_folders_are_never_clobbered_and_bad_checkpoints_are_refused() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("checksum"));
 }
+
+/// A signal to `grainbreak study` stops its runs in progress (each writes its checkpoint and a
+/// summary that says it stopped), starts no new one, and exits with 130; the same command
+/// again finishes the study.
+#[test]
+fn a_stopped_study_stops_its_runs_and_goes_on_when_started_again() {
+    let tmp = tempfile::tempdir().unwrap();
+    let folder = tmp.path().join("study");
+    std::fs::create_dir(&folder).unwrap();
+    std::fs::copy(config(tmp.path()), folder.join("weak.toml")).unwrap();
+    let out = tmp.path().join("out");
+    let args = [
+        "study",
+        folder.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--seeds",
+        "2",
+        "--jobs",
+        "1",
+    ];
+    let mut study = Command::new(env!("CARGO_BIN_EXE_grainbreak"))
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let first = out.join("weak").join("seed-1");
+    let t0 = std::time::Instant::now();
+    while !first.join(checkpoint::FILE).exists() {
+        assert!(t0.elapsed().as_secs() < 120, "no checkpoint appeared");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    Command::new("kill")
+        .args(["-TERM", &study.id().to_string()])
+        .status()
+        .unwrap();
+    assert_eq!(study.wait().unwrap().code(), Some(130));
+    // The run had stopped before the study exited: its summary says so.
+    let summary = std::fs::read_to_string(first.join("summary.json")).unwrap();
+    assert!(summary.contains("\"completed\": false"), "{summary}");
+    assert!(
+        !out.join("weak").join("seed-2").exists(),
+        "no new run starts"
+    );
+    ok(&args);
+    for seed in ["seed-1", "seed-2"] {
+        let summary = std::fs::read_to_string(out.join("weak").join(seed).join("summary.json"));
+        assert!(summary.unwrap().contains("\"completed\": true"), "{seed}");
+    }
+    assert!(out.join("comparison").join("report.html").exists());
+}

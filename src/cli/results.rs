@@ -164,10 +164,88 @@ pub fn compare(
     Ok(())
 }
 
+/// The runs of a study in progress, and whether a signal asked it to stop.
+#[derive(Default)]
+struct StudyRuns {
+    stop: std::sync::atomic::AtomicBool,
+    children: std::sync::Mutex<Vec<u32>>,
+}
+
+impl StudyRuns {
+    fn stopped(&self) -> bool {
+        self.stop.load(std::sync::atomic::Ordering::SeqCst)
+    }
+
+    /// Runs `cmd` to its end in a process group of its own, known to the signal handler.
+    fn run(&self, cmd: &mut std::process::Command) -> std::io::Result<std::process::ExitStatus> {
+        #[cfg(unix)]
+        std::os::unix::process::CommandExt::process_group(cmd, 0);
+        let mut child = {
+            // Spawned under the lock, so a signal cannot pass between the spawn and the record.
+            let mut children = self.children.lock().expect("lock");
+            if self.stopped() {
+                return Err(std::io::Error::other("study stopped"));
+            }
+            let child = cmd.spawn()?;
+            children.push(child.id());
+            child
+        };
+        let status = child.wait();
+        self.children
+            .lock()
+            .expect("lock")
+            .retain(|&id| id != child.id());
+        status
+    }
+
+    /// The first signal: stop starting runs and pass a SIGTERM to each one in progress.
+    fn signal(&self) {
+        let children = self.children.lock().expect("lock");
+        if self.stop.swap(true, std::sync::atomic::Ordering::SeqCst) {
+            return;
+        }
+        eprintln!(
+            "\nsignal: the {} runs in progress stop at their next check; no new run starts",
+            children.len()
+        );
+        #[cfg(unix)]
+        for &id in children.iter() {
+            // SAFETY: kill(2) only sends a signal. A listed child is running or was reaped an
+            // instant ago (it is unlisted right after its wait), far too soon for its id to be reused.
+            unsafe {
+                libc::kill(id as libc::pid_t, libc::SIGTERM);
+            }
+        }
+    }
+}
+
+/// True when the run in `dir` has finished (its summary says so; a stopped run also writes one).
+fn completed(dir: &Path) -> bool {
+    std::fs::read_to_string(dir.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .is_some_and(|v| v["completed"] == true)
+}
+
+/// The study's signal handler (installed once per process).
+fn study_stop() -> std::sync::Arc<StudyRuns> {
+    use std::sync::{Arc, OnceLock};
+    static RUNS: OnceLock<Arc<StudyRuns>> = OnceLock::new();
+    RUNS.get_or_init(|| {
+        let runs = Arc::new(StudyRuns::default());
+        let r = runs.clone();
+        let _ = ctrlc::set_handler(move || r.signal());
+        runs
+    })
+    .clone()
+}
+
 /// `grainbreak study FOLDER --out SDIR`: every `*.toml` of the folder, each with `seeds` seeds,
 /// run as separate processes (`jobs` at a time, one thread each), then compared. Restarted, it
 /// keeps the finished runs, resumes the stopped ones from their checkpoints and starts the rest
-/// again.
+/// again. A SIGINT or SIGTERM passes one SIGTERM to every run in progress (each in its own
+/// process group, so a terminal's Ctrl-C reaches it only this way): they stop at their next
+/// check with a checkpoint, no new run starts, and the study exits with status 130.
 pub fn study(
     folder: &Path,
     out: &Path,
@@ -220,15 +298,19 @@ pub fn study(
     );
     let next = std::sync::atomic::AtomicUsize::new(0);
     let failed = std::sync::Mutex::new(Vec::new());
+    let runs = study_stop();
     std::thread::scope(|scope| {
         for _ in 0..jobs.min(tasks.len()) {
             scope.spawn(|| {
                 loop {
+                    if runs.stopped() {
+                        break;
+                    }
                     let k = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
                     let Some((cfg, dir, seed)) = tasks.get(k) else {
                         break;
                     };
-                    if dir.join("summary.json").exists() {
+                    if completed(dir) {
                         println!("{}: already done, kept", dir.display());
                         continue;
                     }
@@ -249,12 +331,11 @@ pub fn study(
                             .arg(seed.to_string())
                             .arg("--overwrite");
                     }
-                    let status = cmd
-                        .arg("--threads")
+                    cmd.arg("--threads")
                         .arg("1")
                         .stdout(std::process::Stdio::null())
-                        .stderr(log.map_or(std::process::Stdio::null(), Into::into))
-                        .status();
+                        .stderr(log.map_or(std::process::Stdio::null(), Into::into));
+                    let status = runs.run(&mut cmd);
                     let ok = status.as_ref().is_ok_and(|s| s.success());
                     println!("{}: {}", dir.display(), if ok { "done" } else { "FAILED" });
                     if !ok {
@@ -265,6 +346,11 @@ pub fn study(
         }
     });
     let failed = failed.into_inner().expect("lock");
+    if runs.stopped() {
+        return Err(Failure::interrupted(anyhow::anyhow!(
+            "study stopped by a signal: the runs in progress wrote their checkpoints; run the same study command again to go on"
+        )));
+    }
     if !failed.is_empty() {
         return Err(Failure::run(anyhow::anyhow!(
             "{} runs failed (their logs are beside them): {}",

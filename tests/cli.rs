@@ -25,6 +25,28 @@ fn run_err(args: &[&str]) -> (i32, String) {
     )
 }
 
+/// Every config shipped in `examples/` reads and validates (a study or benchmark found broken
+/// only after hours of other runs would be costly).
+#[test]
+fn shipped_example_configs_are_valid() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples");
+    let mut folders = vec![root];
+    let mut n = 0;
+    while let Some(dir) = folders.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                folders.push(path);
+            } else if path.extension().is_some_and(|e| e == "toml") {
+                grainbreak::io::read_config(&path)
+                    .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                n += 1;
+            }
+        }
+    }
+    assert!(n >= 7, "{n} example configs found");
+}
+
 #[test]
 fn example_is_a_valid_config() {
     let dir = tempfile::tempdir().unwrap();

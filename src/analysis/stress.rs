@@ -48,9 +48,9 @@ pub fn particle_stress_states(w: &World) -> Vec<ParticleStressState> {
                 let (a, b) = (c.i[pair] as usize, c.j[pair] as usize);
                 let (_, _, ca, cb) = pair_geometry(p.pos[a], p.radius[a], p.pos[b], p.radius[b]);
                 let (branch, f) = if is_j {
-                    (cb, -c.force_on_first(pair))
+                    (cb, -c.force[pair])
                 } else {
-                    (ca, c.force_on_first(pair))
+                    (ca, c.force[pair])
                 };
                 s += Sym3::sym_outer(branch, f);
                 n += 1;

@@ -297,7 +297,7 @@ impl RunOutput {
             if c.normal_force[k] > 0.0 {
                 let (a, b) = (c.i[k] as usize, c.j[k] as usize);
                 let n = (p.pos[a] - p.pos[b]).normalize_or_zero();
-                let f = c.force_on_first(k);
+                let f = c.force[k];
                 ends.push((p.pos[a].to_array(), p.pos[b].to_array()));
                 fnorm.push(c.normal_force[k]);
                 ftan.push((f - n * f.dot(n)).length());

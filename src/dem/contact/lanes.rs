@@ -10,7 +10,8 @@
 //! CPU gives the same bits.
 
 use super::law::ContactLaw;
-use super::{Body, PairTotals, Reference, Slot, SlotWriter, Spring};
+use super::{PairTotals, Reference, Spring};
+use crate::dem::particles::ParticleSet;
 use crate::math::DVec3;
 
 /// Pairs evaluated together.
@@ -217,7 +218,7 @@ fn evaluate(b: &mut Block, c: &Constants) {
 /// Where one chunk of pairs reads its particles and writes its results.
 pub(super) struct Chunk<'a> {
     /// The particles.
-    pub p: &'a [Body],
+    pub p: &'a ParticleSet,
     /// Index of the chunk's first pair in the whole list.
     pub base: usize,
     /// First particle of each pair of the chunk.
@@ -230,10 +231,10 @@ pub(super) struct Chunk<'a> {
     pub rolling: &'a mut [DVec3],
     /// The chunk's reference overlaps, by pair (global pair indices).
     pub references: &'a mut [Reference],
-    /// Where the results go: the slots of every pair.
-    pub slots: SlotWriter<'a>,
-    /// The slots (on `i`, on `j`) of each pair of the chunk. No other chunk writes them.
-    pub slot_of: &'a [[u32; 2]],
+    /// Force on `i`, N.
+    pub force: &'a mut [DVec3],
+    /// Torques on `i` (`2k`) and `j` (`2k + 1`), N m.
+    pub torque: &'a mut [DVec3],
     /// Normal force magnitude, N.
     pub normal_force: &'a mut [f64],
 }
@@ -262,29 +263,10 @@ impl Chunk<'_> {
                 ..Default::default()
             };
         }
-        self.put(k, DVec3::ZERO, DVec3::ZERO, DVec3::ZERO);
+        self.force[k] = DVec3::ZERO;
+        self.torque[2 * k] = DVec3::ZERO;
+        self.torque[2 * k + 1] = DVec3::ZERO;
         self.normal_force[k] = 0.0;
-    }
-
-    /// Stores pair `k`'s force on `i` (N) and its torques on `i` and `j` (N m).
-    #[inline(always)]
-    pub fn put(&mut self, k: usize, force: DVec3, torque_i: DVec3, torque_j: DVec3) {
-        let [si, sj] = self.slot_of[k];
-        let (on_i, on_j) = (
-            Slot {
-                force,
-                torque: torque_i,
-            },
-            Slot {
-                force: -force,
-                torque: torque_j,
-            },
-        );
-        // SAFETY: the slots of this chunk's pairs are written by this chunk only.
-        unsafe {
-            self.slots.write(si, on_i);
-            self.slots.write(sj, on_j);
-        }
     }
 }
 
@@ -305,16 +287,15 @@ fn plain_pairs_body(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &
         for (l, &k) in block.iter().enumerate() {
             let k = k as usize;
             let (a, bb) = (ch.i[k] as usize, ch.j[k] as usize);
-            let (pa, pb) = (&p[a], &p[bb]);
-            put(&mut b.d, l, pa.pos - pb.pos);
-            b.ra[l] = pa.radius;
-            b.rb[l] = pb.radius;
-            put(&mut b.va, l, pa.vel);
-            put(&mut b.vb, l, pb.vel);
-            put(&mut b.oa, l, pa.omega);
-            put(&mut b.ob, l, pb.omega);
-            b.ma[l] = pa.inertial_mass;
-            b.mb[l] = pb.inertial_mass;
+            put(&mut b.d, l, p.pos[a] - p.pos[bb]);
+            b.ra[l] = p.radius[a];
+            b.rb[l] = p.radius[bb];
+            put(&mut b.va, l, p.vel[a]);
+            put(&mut b.vb, l, p.vel[bb]);
+            put(&mut b.oa, l, p.omega[a]);
+            put(&mut b.ob, l, p.omega[bb]);
+            b.ma[l] = p.inertial_mass[a];
+            b.mb[l] = p.inertial_mass[bb];
             put(&mut b.shear, l, ch.spring[k].shear);
             b.st_prev[l] = ch.spring[k].tangential_stiffness;
         }
@@ -331,7 +312,9 @@ fn plain_pairs_body(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &
                 tangential_stiffness: b.st[l],
             };
             let f = v3(&b.force);
-            ch.put(k, f, v3(&b.torque_a), v3(&b.torque_b));
+            ch.force[k] = f;
+            ch.torque[2 * k] = v3(&b.torque_a);
+            ch.torque[2 * k + 1] = v3(&b.torque_b);
             ch.normal_force[k] = b.normal_force[l];
             if b.normal_force[l] > 0.0 || f != DVec3::ZERO {
                 t.touching += 1;
@@ -374,7 +357,6 @@ mod tests {
     use super::*;
     use crate::dem::contact::pair_force;
     use crate::dem::materials::{ContactModel, Material, PairParameters};
-    use crate::dem::particles::ParticleSet;
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -428,62 +410,51 @@ mod tests {
         ));
         let n = 3 * LANES + 5;
         let (p, i, j, h0) = pairs(n, 7);
-        let mut bodies = Vec::new();
-        crate::dem::contact::pack_bodies(&p, &mut bodies);
         let idx: Vec<u16> = (0..n as u16).collect();
         type Kernel = fn(&mut Chunk, &[u16], &ContactLaw, f64, &mut PairTotals);
         // Every pair of the set through `kernel`: springs, forces, torques, normal forces, totals.
         let run = |kernel: Kernel| {
-            let (mut spring, mut slots, mut fnm) =
-                (h0.clone(), vec![Slot::default(); 2 * n], vec![0.0; n]);
-            let slot_of: Vec<[u32; 2]> = (0..n as u32).map(|k| [2 * k, 2 * k + 1]).collect();
+            let (mut spring, mut force, mut torque, mut fnm) = (
+                h0.clone(),
+                vec![DVec3::ZERO; n],
+                vec![DVec3::ZERO; 2 * n],
+                vec![0.0; n],
+            );
             let mut t = PairTotals::default();
             let mut ch = Chunk {
-                p: &bodies,
+                p: &p,
                 base: 0,
                 i: &i,
                 j: &j,
                 spring: &mut spring,
                 rolling: &mut [],
                 references: &mut [],
-                slots: SlotWriter::new(&mut slots),
-                slot_of: &slot_of,
+                force: &mut force,
+                torque: &mut torque,
                 normal_force: &mut fnm,
             };
             kernel(&mut ch, &idx, &law, 1e-7, &mut t);
-            (spring, slots, fnm, t)
+            (spring, force, torque, fnm, t)
         };
         let dispatched = run(plain_pairs);
         // The portable build of the kernel gives the same bits as the dispatched one.
         assert_eq!(dispatched, run(plain_pairs_body));
-        let (hist, slots, fnm, t) = dispatched;
+        let (hist, force, torque, fnm, t) = dispatched;
 
         let mut expect = PairTotals::default();
         let (mut sliding, mut stuck) = (0, 0);
         for k in 0..n {
             let mut h = crate::dem::contact::assemble(&h0[k], None, None);
-            let (f, ca, cb) = pair_force(
-                &bodies,
-                i[k] as usize,
-                j[k] as usize,
-                &law,
-                &mut h,
-                1e-7,
-                0.0,
-            )
-            .expect("overlapping");
+            let (f, ca, cb) = pair_force(&p, i[k] as usize, j[k] as usize, &law, &mut h, 1e-7, 0.0)
+                .expect("overlapping");
             let spring = Spring {
                 shear: h.shear,
                 tangential_stiffness: h.tangential_stiffness,
             };
             assert_eq!(hist[k], spring, "history of pair {k}");
-            assert_eq!(slots[2 * k].force, f.force, "force of pair {k}");
-            assert_eq!(slots[2 * k + 1].force, -f.force);
-            assert_eq!(slots[2 * k].torque, ca.cross(f.force) + f.rolling_torque);
-            assert_eq!(
-                slots[2 * k + 1].torque,
-                cb.cross(-f.force) - f.rolling_torque
-            );
+            assert_eq!(force[k], f.force, "force of pair {k}");
+            assert_eq!(torque[2 * k], ca.cross(f.force) + f.rolling_torque);
+            assert_eq!(torque[2 * k + 1], cb.cross(-f.force) - f.rolling_torque);
             assert_eq!(fnm[k], f.normal_force);
             if f.friction_dissipation != 0.0 {
                 sliding += 1;

@@ -13,7 +13,6 @@ use crate::math::DVec3;
 use lanes::Chunk;
 use law::{ContactForce, ContactHistory, ContactKinematics, ContactLaw};
 use rayon::prelude::*;
-use std::marker::PhantomData;
 
 /// Pairs per parallel work unit of the force stage; fixed so sums never depend on threads.
 pub const PAIR_CHUNK: usize = 2048;
@@ -57,92 +56,6 @@ pub struct Spring {
     pub shear: DVec3,
     /// Tangential stiffness of the previous step, N/m.
     pub tangential_stiffness: f64,
-}
-
-/// What the pair stage reads of one particle, packed in one record: a pair end touches one or
-/// two cache lines instead of one in each of five arrays.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub(super) struct Body {
-    /// Centre, m.
-    pub pos: DVec3,
-    /// Radius, m.
-    pub radius: f64,
-    /// Velocity, m/s.
-    pub vel: DVec3,
-    /// Mass in the equations of motion, kg.
-    pub inertial_mass: f64,
-    /// Angular velocity, rad/s.
-    pub omega: DVec3,
-}
-
-/// Particles per parallel work unit when the bodies are packed.
-const BODY_CHUNK: usize = 4096;
-
-/// Packs what the pair stage reads of every particle into `bodies`.
-pub(super) fn pack_bodies(p: &ParticleSet, bodies: &mut Vec<Body>) {
-    bodies.resize(p.len(), Body::default());
-    bodies
-        .par_chunks_mut(BODY_CHUNK)
-        .enumerate()
-        .for_each(|(c, out)| {
-            for (k, b) in out.iter_mut().enumerate() {
-                let i = c * BODY_CHUNK + k;
-                *b = Body {
-                    pos: p.pos[i],
-                    radius: p.radius[i],
-                    vel: p.vel[i],
-                    inertial_mass: p.inertial_mass[i],
-                    omega: p.omega[i],
-                };
-            }
-        });
-}
-
-/// What a pair puts on one of its two particles in the last step.
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Slot {
-    /// Force on the particle, N.
-    pub force: DVec3,
-    /// Torque on the particle, N m.
-    pub torque: DVec3,
-}
-
-/// Write access to the slots for the parallel chunks of the pair stage, which scatter their
-/// results to both particles' runs. Each (pair, side) owns one slot (`ContactSet::slot_of` is a
-/// bijection onto the slots) and each pair belongs to one chunk, so the chunks write disjoint
-/// slots; nothing reads them during the stage.
-#[derive(Clone, Copy)]
-pub(super) struct SlotWriter<'a> {
-    ptr: *mut Slot,
-    len: usize,
-    _slots: PhantomData<&'a mut [Slot]>,
-}
-
-// SAFETY: the writer only writes, and its users write disjoint slots (see `write`).
-unsafe impl Send for SlotWriter<'_> {}
-// SAFETY: as above.
-unsafe impl Sync for SlotWriter<'_> {}
-
-impl<'a> SlotWriter<'a> {
-    pub(super) fn new(slots: &'a mut [Slot]) -> Self {
-        SlotWriter {
-            ptr: slots.as_mut_ptr(),
-            len: slots.len(),
-            _slots: PhantomData,
-        }
-    }
-
-    /// Stores `v` in slot `s`.
-    ///
-    /// # Safety
-    /// No other thread reads or writes slot `s` while this writer lives.
-    #[inline(always)]
-    pub(super) unsafe fn write(&self, s: u32, v: Slot) {
-        let s = s as usize;
-        assert!(s < self.len, "slot {s} out of {}", self.len);
-        // SAFETY: in bounds (checked above); exclusive by the caller's contract.
-        unsafe { self.ptr.add(s).write(v) }
-    }
 }
 
 /// The decaying reference overlap of one pair (see [`ContactHistory::delta_ref`]).
@@ -221,13 +134,11 @@ pub struct ContactSet {
     pub rolling: Vec<DVec3>,
     /// Decaying reference overlaps (fragments born overlapping), by pair: few pairs have one.
     pub references: Vec<Reference>,
-    /// Force and torque of each pair on each of its particles in the last step, stored in
-    /// `adjacency` order: particle `k`'s at `adjacency_start[k]..adjacency_start[k + 1]`. The
-    /// pair stage scatters its results there so that the gather reads one contiguous run per
-    /// particle.
-    pub slots: Vec<Slot>,
-    /// Per pair, its slots on `i` and on `j`.
-    pub slot_of: Vec<[u32; 2]>,
+    /// Force on particle `i` from `j` in the last step, N.
+    pub force: Vec<DVec3>,
+    /// Torques of each pair, N m: on `i` at `2p`, on `j` at `2p + 1` (side by side, so the
+    /// gather indexes them without a branch).
+    pub torque: Vec<DVec3>,
     /// Normal force magnitude in the last step, N (0 when not touching).
     pub normal_force: Vec<f64>,
     /// Per particle: start of its entries in `adjacency` (CSR, length N+1).
@@ -248,9 +159,6 @@ pub struct ContactSet {
     /// rebuilds misses no pair.
     pub growth_allowance: f64,
     totals: Vec<PairTotals>,
-    /// The pair stage's copy of the particles (scratch, repacked every step).
-    #[serde(skip)]
-    bodies: Vec<Body>,
 }
 
 impl ContactSet {
@@ -317,8 +225,8 @@ impl ContactSet {
         self.spring = Vec::new();
         self.rolling = Vec::new();
         self.references = Vec::new();
-        self.slots = Vec::new();
-        self.slot_of = Vec::new();
+        self.force = Vec::new();
+        self.torque = Vec::new();
         self.normal_force = Vec::new();
 
         let pairs = detection::find_pairs(&particles.pos, &particles.radius, self.skin);
@@ -369,7 +277,8 @@ impl ContactSet {
         self.j = pairs.iter().map(|p| p.1).collect();
         let np = pairs.len();
         drop(pairs);
-        self.slots = vec![Slot::default(); 2 * np];
+        self.force = vec![DVec3::ZERO; np];
+        self.torque = vec![DVec3::ZERO; 2 * np];
         self.normal_force = vec![0.0; np];
 
         let n = particles.len();
@@ -384,18 +293,14 @@ impl ContactSet {
         let mut fill = start.clone();
         assert!(np < 1 << 31, "too many pairs for the adjacency encoding");
         let mut adj = vec![0u32; 2 * np];
-        let mut slot_of = vec![[0u32; 2]; np];
         for (p, (&a, &b)) in self.i.iter().zip(&self.j).enumerate() {
-            let (sa, sb) = (fill[a as usize], fill[b as usize]);
-            adj[sa as usize] = 2 * p as u32;
-            adj[sb as usize] = 2 * p as u32 + 1;
-            slot_of[p] = [sa, sb];
+            adj[fill[a as usize] as usize] = 2 * p as u32;
             fill[a as usize] += 1;
+            adj[fill[b as usize] as usize] = 2 * p as u32 + 1;
             fill[b as usize] += 1;
         }
         self.adjacency_start = start;
         self.adjacency = adj;
-        self.slot_of = slot_of;
         self.reference_pos = particles.pos.clone();
         self.totals = vec![PairTotals::default(); np.div_ceil(PAIR_CHUNK)];
         self.rebuilds += 1;
@@ -443,11 +348,6 @@ impl ContactSet {
             .map_or(0.0, |r| self.references[r].delta_ref)
     }
 
-    /// Force on pair `k`'s first particle from its second in the last step, N.
-    pub fn force_on_first(&self, k: usize) -> DVec3 {
-        self.slots[self.slot_of[k][0] as usize].force
-    }
-
     /// The full history of pair `k`.
     pub fn history(&self, k: usize) -> ContactHistory {
         assemble(
@@ -469,7 +369,6 @@ impl ContactSet {
     ) -> PairTotals {
         let law = ContactLaw::new(params);
         let np = self.len();
-        pack_bodies(p, &mut self.bodies);
         if params.rolling_friction > 0.0 && self.rolling.len() != np {
             self.rolling = vec![DVec3::ZERO; np];
         }
@@ -489,31 +388,34 @@ impl ContactSet {
         } else {
             (0..self.totals.len()).map(|_| Default::default()).collect()
         };
-        let (pi, pj, slot_of, bodies) = (&self.i, &self.j, &self.slot_of, &self.bodies);
-        let slots = SlotWriter::new(&mut self.slots);
+        let (pi, pj) = (&self.i, &self.j);
         self.spring
             .par_chunks_mut(PAIR_CHUNK)
+            .zip(self.force.par_chunks_mut(PAIR_CHUNK))
+            .zip(self.torque.par_chunks_mut(2 * PAIR_CHUNK))
             .zip(self.normal_force.par_chunks_mut(PAIR_CHUNK))
             .zip(self.totals.par_iter_mut())
             .zip(refs.par_iter_mut())
             .zip(rolling.par_iter_mut())
             .enumerate()
-            .for_each(|(c, ((((spring, fnm), tot), refs), rolling))| {
-                let range = c * PAIR_CHUNK..c * PAIR_CHUNK + spring.len();
-                let mut ch = Chunk {
-                    p: bodies,
-                    base: range.start,
-                    i: &pi[range.clone()],
-                    j: &pj[range.clone()],
-                    spring,
-                    rolling,
-                    references: refs,
-                    slots,
-                    slot_of: &slot_of[range],
-                    normal_force: fnm,
-                };
-                *tot = force_chunk(&mut ch, &law, dt, reference_force_cap);
-            });
+            .for_each(
+                |(c, ((((((spring, force), torque), fnm), tot), refs), rolling))| {
+                    let base = c * PAIR_CHUNK;
+                    let mut ch = Chunk {
+                        p,
+                        base,
+                        i: &pi[base..base + spring.len()],
+                        j: &pj[base..base + spring.len()],
+                        spring,
+                        rolling,
+                        references: refs,
+                        force,
+                        torque,
+                        normal_force: fnm,
+                    };
+                    *tot = force_chunk(&mut ch, &law, dt, reference_force_cap);
+                },
+            );
         let mut sum = PairTotals::default();
         self.totals.iter().for_each(|t| sum.add(t));
         sum
@@ -528,9 +430,12 @@ impl ContactSet {
         );
         let mut f = DVec3::ZERO;
         let mut t = DVec3::ZERO;
-        for s in &self.slots[a..b] {
-            f += s.force;
-            t += s.torque;
+        for &e in &self.adjacency[a..b] {
+            // The force acts on `i` and its opposite on `j`: × ±1 is exact, so this is the
+            // same sum as a branch on the side, without the mispredictions.
+            let sign = 1.0 - 2.0 * (e & 1) as f64;
+            f += self.force[(e >> 1) as usize] * sign;
+            t += self.torque[e as usize];
         }
         (f, t)
     }
@@ -565,8 +470,8 @@ fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f
     let (mut n_plain, mut n_special, mut n_apart) = (0, 0, 0);
     for (k, &dec) in decaying.iter().enumerate().take(ch.spring.len()) {
         let (a, b) = (ch.i[k] as usize, ch.j[k] as usize);
-        let reach = p[a].radius + p[b].radius;
-        let near = (p[a].pos - p[b].pos).length_squared() < reach * reach;
+        let reach = p.radius[a] + p.radius[b];
+        let near = (p.pos[a] - p.pos[b]).length_squared() < reach * reach;
         let simple = lanes_apply && !dec;
         plain[n_plain] = k as u16;
         special[n_special] = k as u16;
@@ -601,12 +506,9 @@ fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f
             let e = &mut ch.references[r];
             (e.delta_ref, e.delta_ref_step, e.capped) = (h.delta_ref, h.delta_ref_step, h.capped);
         }
-        ch.put(
-            k,
-            f.force,
-            ca.cross(f.force) + f.rolling_torque,
-            cb.cross(-f.force) - f.rolling_torque,
-        );
+        ch.force[k] = f.force;
+        ch.torque[2 * k] = ca.cross(f.force) + f.rolling_torque;
+        ch.torque[2 * k + 1] = cb.cross(-f.force) - f.rolling_torque;
         ch.normal_force[k] = f.normal_force;
         t.reference_j += f.reference_work;
         if f.normal_force > 0.0 || f.force != DVec3::ZERO {
@@ -647,7 +549,7 @@ pub fn pair_geometry(xa: DVec3, ra: f64, xb: DVec3, rb: f64) -> (DVec3, f64, DVe
 /// pairs are apart and then cost no root.
 #[inline(always)]
 fn pair_force(
-    p: &[Body],
+    p: &ParticleSet,
     a: usize,
     b: usize,
     law: &ContactLaw,
@@ -655,8 +557,8 @@ fn pair_force(
     dt: f64,
     reference_force_cap: f64,
 ) -> Option<(ContactForce, DVec3, DVec3)> {
-    let (ra, rb) = (p[a].radius, p[b].radius);
-    let d = p[a].pos - p[b].pos;
+    let (ra, rb) = (p.radius[a], p.radius[b]);
+    let d = p.pos[a] - p.pos[b];
     let reach = ra + rb;
     let d2 = d.length_squared();
     if d2 >= reach * reach {
@@ -674,15 +576,15 @@ fn pair_force(
     };
     let ca = -n * (ra - 0.5 * overlap);
     let cb = n * (rb - 0.5 * overlap);
-    let (oa, ob) = (p[a].omega, p[b].omega);
-    let rel_vel = (p[a].vel + oa.cross(ca)) - (p[b].vel + ob.cross(cb));
+    let (oa, ob) = (p.omega[a], p.omega[b]);
+    let rel_vel = (p.vel[a] + oa.cross(ca)) - (p.vel[b] + ob.cross(cb));
     let kin = ContactKinematics {
         normal: n,
         overlap,
         rel_vel,
         rel_omega: oa - ob,
         r_eff: effective_radius(ra, rb),
-        m_eff: effective_mass(p[a].inertial_mass, p[b].inertial_mass),
+        m_eff: effective_mass(p.inertial_mass[a], p.inertial_mass[b]),
         reference_force_cap,
     };
     Some((law.force(&kin, h, dt), ca, cb))

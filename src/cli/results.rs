@@ -337,7 +337,12 @@ pub fn study(
                         .stderr(log.map_or(std::process::Stdio::null(), Into::into));
                     let status = runs.run(&mut cmd);
                     let ok = status.as_ref().is_ok_and(|s| s.success());
-                    println!("{}: {}", dir.display(), if ok { "done" } else { "FAILED" });
+                    let outcome = match (ok, runs.stopped()) {
+                        (true, _) => "done",
+                        (false, true) => "stopped (resumable)",
+                        (false, false) => "FAILED",
+                    };
+                    println!("{}: {outcome}", dir.display());
                     if !ok {
                         failed.lock().expect("lock").push(dir.clone());
                     }

@@ -168,15 +168,10 @@ impl GatherContext<'_> {
                 if had {
                     touched = old.get(cur).is_some_and(|o| o.particle as usize == i);
                 }
-                if w.clear_of(x, r) {
-                    continue;
-                }
-                let (normal, dist) = w.normal_and_distance(x);
-                let overlap = r - dist;
-                if overlap <= 0.0 {
+                let Some((normal, overlap)) = w.touching(x, r) else {
                     // Apart: the contact and its history are forgotten.
                     continue;
-                }
+                };
                 let mut h = if had {
                     old[cur - 1].history
                 } else {

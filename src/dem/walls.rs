@@ -66,12 +66,28 @@ impl Wall {
         }
     }
 
+    /// Unit normal (into the domain) and overlap (m) of a sphere (centre `x`, radius `r`, m)
+    /// that touches the wall, or `None` when it does not.
+    #[inline]
+    pub fn touching(&self, x: DVec3, r: f64) -> Option<(DVec3, f64)> {
+        if self.clear_of(x, r) {
+            return None;
+        }
+        let (normal, dist) = self.normal_and_distance(x);
+        let overlap = r - dist;
+        if overlap <= 0.0 {
+            None
+        } else {
+            Some((normal, overlap))
+        }
+    }
+
     /// True when a sphere (centre `x`, radius `r`, m) surely does not touch the wall: a test
     /// cheaper than [`Wall::normal_and_distance`] (no root, no division) for the many grains far
     /// from the ring, and never true of a sphere that overlaps it. Planes answer false: their
     /// distance is as cheap as any test.
     #[inline]
-    pub fn clear_of(&self, x: DVec3, r: f64) -> bool {
+    fn clear_of(&self, x: DVec3, r: f64) -> bool {
         match self.shape {
             WallShape::Plane { .. } => false,
             WallShape::CylinderInside {
@@ -122,12 +138,10 @@ pub fn wall_force(
     h: &mut ContactHistory,
     dt: f64,
 ) -> Option<(ContactForce, DVec3)> {
-    let (n, dist) = w.normal_and_distance(x);
-    let overlap = r - dist;
-    if overlap <= 0.0 {
+    let Some((n, overlap)) = w.touching(x, r) else {
         *h = ContactHistory::default();
         return None;
-    }
+    };
     let law = ContactLaw::new(&w.params);
     Some(wall_contact(w, &law, n, overlap, r, v, omega, m, h, dt))
 }

@@ -35,6 +35,23 @@ fn config(dir: &Path) -> PathBuf {
     p
 }
 
+/// Waits (at most 2 minutes) until the run writing to `dir` has left its first checkpoint.
+fn wait_for_checkpoint(dir: &Path) {
+    let t0 = std::time::Instant::now();
+    while !dir.join(checkpoint::FILE).exists() {
+        assert!(t0.elapsed().as_secs() < 120, "no checkpoint appeared");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// Sends the signal named `signal` (`KILL`, `INT`, `TERM`) to `child`.
+fn send(signal: &str, child: &std::process::Child) {
+    Command::new("kill")
+        .args([&format!("-{signal}"), &child.id().to_string()])
+        .status()
+        .unwrap();
+}
+
 /// The files a resumed run must reproduce exactly.
 const IDENTICAL: [&str; 6] = [
     "compression.csv",
@@ -185,16 +202,9 @@ fn killed_or_interrupted_runs_leave_complete_files_and_resume_identically() {
             .spawn()
             .unwrap();
         // Wait for the first checkpoint (after the seating record), then a little longer.
-        let t0 = std::time::Instant::now();
-        while !dir.join(checkpoint::FILE).exists() {
-            assert!(t0.elapsed().as_secs() < 120, "no checkpoint appeared");
-            std::thread::sleep(std::time::Duration::from_millis(20));
-        }
+        wait_for_checkpoint(&dir);
         std::thread::sleep(std::time::Duration::from_millis(700));
-        Command::new("kill")
-            .args([&format!("-{signal}"), &child.id().to_string()])
-            .status()
-            .unwrap();
+        send(signal, &child);
         let status = child.wait().unwrap();
         if signal == "INT" && status.code().is_some() {
             assert_eq!(status.code(), Some(130), "Ctrl-C exits with 130");
@@ -332,15 +342,8 @@ fn a_stopped_study_stops_its_runs_and_goes_on_when_started_again() {
         .spawn()
         .unwrap();
     let first = out.join("weak").join("seed-1");
-    let t0 = std::time::Instant::now();
-    while !first.join(checkpoint::FILE).exists() {
-        assert!(t0.elapsed().as_secs() < 120, "no checkpoint appeared");
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
-    Command::new("kill")
-        .args(["-TERM", &study.id().to_string()])
-        .status()
-        .unwrap();
+    wait_for_checkpoint(&first);
+    send("TERM", &study);
     assert_eq!(study.wait().unwrap().code(), Some(130));
     // The run had stopped before the study exited: its summary says so.
     let summary = std::fs::read_to_string(first.join("summary.json")).unwrap();

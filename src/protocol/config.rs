@@ -612,7 +612,10 @@ impl Config {
             return Err(bad(
                 "sample.preparation_friction",
                 s.preparation_friction,
-                "0 <= value <= material.friction (0 = start at the lowest, 0.02)",
+                &format!(
+                    "0 <= value <= material.friction (0 = start at the lowest, {})",
+                    super::preparation::MIN_PREPARATION_FRICTION
+                ),
             ));
         }
         let g = &s.grading;

@@ -9,6 +9,7 @@
 //! fuses or reorders floating-point operations without being asked, so every build and every
 //! CPU gives the same bits.
 
+use super::effective_radius_and_mass;
 use super::law::ContactLaw;
 use super::{PairTotals, Reference, Spring};
 use crate::dem::particles::ParticleSet;
@@ -121,8 +122,7 @@ fn evaluate(b: &mut Block, c: &Constants) {
             (va[1] + wa[1]) - (vb[1] + wb[1]),
             (va[2] + wa[2]) - (vb[2] + wb[2]),
         ];
-        let r_eff = ra * rb / (ra + rb);
-        let m_eff = b.ma[l] * b.mb[l] / (b.ma[l] + b.mb[l]);
+        let (r_eff, m_eff) = effective_radius_and_mass(ra, rb, b.ma[l], b.mb[l]);
 
         // ContactLaw::force with δ_ref = 0.
         let delta = overlap;
@@ -176,12 +176,13 @@ fn evaluate(b: &mut Block, c: &Constants) {
             [trial[0] * cap, trial[1] * cap, trial[2] * cap],
             [0.0; 3],
         );
+        let minus_inv_st = -1.0 / st;
         let s_slide = pick(
             st > 0.0,
             [
-                -(f_slide[0] + gamma_t * vt[0]) / st,
-                -(f_slide[1] + gamma_t * vt[1]) / st,
-                -(f_slide[2] + gamma_t * vt[2]) / st,
+                (f_slide[0] + gamma_t * vt[0]) * minus_inv_st,
+                (f_slide[1] + gamma_t * vt[1]) * minus_inv_st,
+                (f_slide[2] + gamma_t * vt[2]) * minus_inv_st,
             ],
             [0.0; 3],
         );

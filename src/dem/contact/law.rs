@@ -199,8 +199,9 @@ impl ContactLaw {
                 DVec3::ZERO
             };
             // The spring keeps what the capped force leaves after the dashpot.
+            // One division for the three components (the divider is the kernel's bottleneck).
             s = if st > 0.0 {
-                -(ft + gamma_t * vt) / st
+                (ft + gamma_t * vt) * (-1.0 / st)
             } else {
                 DVec3::ZERO
             };

@@ -7,7 +7,7 @@ mod lanes;
 pub mod law;
 
 use crate::dem::materials::ContactModel;
-use crate::dem::materials::{PairParameters, effective_mass, effective_radius};
+use crate::dem::materials::PairParameters;
 use crate::dem::particles::{ParticleHandle, ParticleSet};
 use crate::math::DVec3;
 use lanes::Chunk;
@@ -544,6 +544,16 @@ pub fn pair_geometry(xa: DVec3, ra: f64, xb: DVec3, rb: f64) -> (DVec3, f64, DVe
     )
 }
 
+/// Effective radius `r_a r_b / (r_a + r_b)` (m) and mass `m_a m_b / (m_a + m_b)` (kg) of two
+/// grains (finite radii and masses), with one division for the two: every pair takes both
+/// every step, and the divider is the pair kernel's bottleneck.
+#[inline(always)]
+pub(crate) fn effective_radius_and_mass(ra: f64, rb: f64, ma: f64, mb: f64) -> (f64, f64) {
+    let (rs, ms) = (ra + rb, ma + mb);
+    let q = 1.0 / (rs * ms);
+    ((ra * rb) * ms * q, (ma * mb) * rs * q)
+}
+
 /// Force law for pair (a, b): the force result and the two branch vectors (m), or `None` when
 /// the spheres do not overlap. Tests the squared distance first: a third of the candidate
 /// pairs are apart and then cost no root.
@@ -576,6 +586,7 @@ fn pair_force(
     };
     let ca = -n * (ra - 0.5 * overlap);
     let cb = n * (rb - 0.5 * overlap);
+    let (r_eff, m_eff) = effective_radius_and_mass(ra, rb, p.inertial_mass[a], p.inertial_mass[b]);
     let (oa, ob) = (p.omega[a], p.omega[b]);
     let rel_vel = (p.vel[a] + oa.cross(ca)) - (p.vel[b] + ob.cross(cb));
     let kin = ContactKinematics {
@@ -583,8 +594,8 @@ fn pair_force(
         overlap,
         rel_vel,
         rel_omega: oa - ob,
-        r_eff: effective_radius(ra, rb),
-        m_eff: effective_mass(p.inertial_mass[a], p.inertial_mass[b]),
+        r_eff,
+        m_eff,
         reference_force_cap,
     };
     Some((law.force(&kin, h, dt), ca, cb))

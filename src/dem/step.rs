@@ -5,7 +5,7 @@ use crate::dem::contact::{ContactSet, PairTotals};
 use crate::dem::integrator::{kick_drift, local_damping};
 use crate::dem::materials::PairParameters;
 use crate::dem::particles::{ParticleHandle, ParticleSet};
-use crate::dem::walls::{Wall, WallContact, WallContacts, wall_contact};
+use crate::dem::walls::{Wall, WallCandidates, WallContact, WallContacts, wall_contact};
 use crate::math::{DVec3, Sym3};
 use rayon::prelude::*;
 use std::time::{Duration, Instant};
@@ -130,6 +130,7 @@ struct GatherContext<'a> {
     walls: &'a [Wall],
     laws: &'a [Option<ContactLaw>; MAX_WALLS],
     contacts: &'a ContactSet,
+    candidates: &'a WallCandidates,
     gravity: DVec3,
     alpha: f64,
     /// Time step, s (0 when the forces are only evaluated: no kick).
@@ -154,20 +155,28 @@ impl GatherContext<'_> {
     ) -> ChunkSums {
         let p = self.p;
         let mut s = ChunkSums::default();
-        let mut cur = 0;
+        let candidates = self.candidates.chunk(c);
+        let (mut cur, mut cand) = (0, 0);
         for k in 0..force.len() {
             let i = c * PARTICLE_CHUNK + k;
             let (mut f, mut t) = self.contacts.gather(i);
             let (x, r, v, om, mi) = (p.pos[i], p.radius[i], vel[k], omega[k], p.inertial_mass[i]);
-            // Did this particle touch any wall in the last step? (Most touch none.)
-            let mut touched = old.get(cur).is_some_and(|o| o.particle as usize == i);
-            for (wi, (w, law)) in self.walls.iter().zip(self.laws).enumerate() {
+            // The walls this particle may touch (most particles none), in wall order.
+            while let Some(&(_, wi)) = candidates.get(cand).filter(|e| e.0 as usize == i) {
+                cand += 1;
+                let (wi, key) = (wi as usize, (i, wi as usize));
                 // The contact's entry of the last step, if it touched this wall.
-                let had = touched && old[cur].wall as usize == wi;
-                cur += had as usize;
-                if had {
-                    touched = old.get(cur).is_some_and(|o| o.particle as usize == i);
+                while old
+                    .get(cur)
+                    .is_some_and(|o| (o.particle as usize, o.wall as usize) < key)
+                {
+                    cur += 1;
                 }
+                let had = old
+                    .get(cur)
+                    .is_some_and(|o| (o.particle as usize, o.wall as usize) == key);
+                cur += had as usize;
+                let w = &self.walls[wi];
                 let Some((normal, overlap)) = w.touching(x, r) else {
                     // Apart: the contact and its history are forgotten.
                     continue;
@@ -177,7 +186,7 @@ impl GatherContext<'_> {
                 } else {
                     ContactHistory::default()
                 };
-                let law = law.as_ref().expect("one law per wall");
+                let law = self.laws[wi].as_ref().expect("one law per wall");
                 let (cf, branch) =
                     wall_contact(w, law, normal, overlap, r, v, om, mi, &mut h, self.dt);
                 f += cf.force;
@@ -260,6 +269,9 @@ pub struct World {
     /// Scratch of the gather, rewritten every step.
     #[serde(skip)]
     chunk_sums: Vec<ChunkSums>,
+    /// The particle–wall pairs the gather tests.
+    #[serde(skip)]
+    wall_candidates: WallCandidates,
 }
 
 impl World {
@@ -290,6 +302,7 @@ impl World {
             list_ids: Vec::new(),
             spatial_sort_min: SORT_MIN_PARTICLES,
             chunk_sums: Vec::new(),
+            wall_candidates: WallCandidates::default(),
         };
         w.update_neighbours();
         w.compute_pair_forces(0.0);
@@ -337,13 +350,29 @@ impl World {
     /// sorting the particles along a space-filling curve first when there are at least
     /// `spatial_sort_min` (fragments are appended at the end, and would otherwise scatter
     /// the memory accesses of every stage).
+    /// The wall candidates follow each rebuild, and are made again when a wall has moved half
+    /// the skin (they are made from the positions of the last rebuild: which pairs they list
+    /// never changes the result, only how many the gather tests).
     pub fn update_neighbours(&mut self) {
-        if self.contacts.needs_rebuild(&self.particles.pos) {
+        let rebuilt = self.contacts.needs_rebuild(&self.particles.pos);
+        if rebuilt {
             if self.particles.len() >= self.spatial_sort_min {
                 self.sort_spatially();
             }
             self.contacts.rebuild(&self.particles, &self.list_ids);
             self.list_ids = self.particles.id.clone();
+        }
+        let c = &self.contacts;
+        let half = 0.5 * (c.skin - c.growth_allowance);
+        let n = self.particles.len();
+        if rebuilt || self.wall_candidates.stale(&self.walls, n, PARTICLE_CHUNK, half) {
+            self.wall_candidates.build(
+                &c.reference_pos,
+                &self.particles.radius,
+                &self.walls,
+                c.skin,
+                PARTICLE_CHUNK,
+            );
         }
     }
 
@@ -390,6 +419,7 @@ impl World {
             walls: &self.walls,
             laws: &laws,
             contacts: &self.contacts,
+            candidates: &self.wall_candidates,
             gravity: self.solver.gravity,
             alpha: self.solver.local_damping,
             dt,

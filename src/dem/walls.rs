@@ -28,6 +28,33 @@ pub enum WallShape {
     },
 }
 
+impl WallShape {
+    /// Farthest any point of the surface has moved since it was `before`, m (infinite when the
+    /// kind of shape or the orientation of a plane changed).
+    pub fn displacement_since(&self, before: &WallShape) -> f64 {
+        match (*self, *before) {
+            (WallShape::Plane { point, normal }, WallShape::Plane { point: p0, normal: n0 })
+                if normal == n0 =>
+            {
+                (point - p0).dot(normal).abs()
+            }
+            (
+                WallShape::CylinderInside {
+                    center_x,
+                    center_y,
+                    radius,
+                },
+                WallShape::CylinderInside {
+                    center_x: x0,
+                    center_y: y0,
+                    radius: r0,
+                },
+            ) => (center_x - x0).hypot(center_y - y0) + (radius - r0).abs(),
+            _ => f64::INFINITY,
+        }
+    }
+}
+
 /// A rigid wall that may translate.
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct Wall {
@@ -174,6 +201,67 @@ pub fn wall_contact(
         reference_force_cap: 0.0,
     };
     (law.force(&kin, h, dt), branch)
+}
+
+/// The particle–wall pairs that may touch, per chunk of particles: those within the Verlet
+/// skin of each other at the last pair-list rebuild, so the gather tests a few walls of a few
+/// particles instead of every wall of every particle. Derived (never saved): rebuilt with the
+/// pair list, when a wall has moved more than the half skin since, and when missing.
+#[derive(Clone, Debug, Default)]
+pub struct WallCandidates {
+    /// Per chunk, `(particle, wall)` sorted by particle, then wall.
+    lists: Vec<Vec<(u32, u8)>>,
+    /// The walls' shapes when the lists were made.
+    shapes: Vec<WallShape>,
+}
+
+impl WallCandidates {
+    /// Lists the pairs of a particle (centre `pos`, radius `radius`, m) and a wall closer than
+    /// `r + skin`, per chunk of `chunk` particles. With `pos` the positions of the last pair-list
+    /// rebuild, the list holds every pair that touches until the particles have moved, and the
+    /// walls moved, by half the skin (less half the radius growth allowed between rebuilds).
+    pub fn build(
+        &mut self,
+        pos: &[DVec3],
+        radius: &[f64],
+        walls: &[Wall],
+        skin: f64,
+        chunk: usize,
+    ) {
+        self.shapes = walls.iter().map(|w| w.shape).collect();
+        self.lists = pos
+            .par_chunks(chunk)
+            .zip(radius.par_chunks(chunk))
+            .enumerate()
+            .map(|(c, (x, r))| {
+                let mut list = Vec::new();
+                for (k, (&x, &r)) in x.iter().zip(r).enumerate() {
+                    for (wi, w) in walls.iter().enumerate() {
+                        if w.normal_and_distance(x).1 < r + skin {
+                            list.push(((c * chunk + k) as u32, wi as u8));
+                        }
+                    }
+                }
+                list
+            })
+            .collect();
+    }
+
+    /// True when the lists must be made again for `n` particles in chunks of `chunk`: missing,
+    /// made for other walls, or some wall has moved more than `half` (m) since.
+    pub fn stale(&self, walls: &[Wall], n: usize, chunk: usize, half: f64) -> bool {
+        self.lists.len() != n.div_ceil(chunk)
+            || self.shapes.len() != walls.len()
+            || walls
+                .iter()
+                .zip(&self.shapes)
+                .any(|(w, s)| !(w.shape.displacement_since(s) <= half))
+    }
+
+    /// The pairs of chunk `c`.
+    pub fn chunk(&self, c: usize) -> &[(u32, u8)] {
+        self.lists.get(c).map_or(&[], Vec::as_slice)
+    }
 }
 
 /// One particle–wall contact: its particle (index), wall, history and last force.

@@ -1,6 +1,7 @@
 //! The `run`, `check` and `bench` subcommands.
 
 use super::{Failure, init_threads};
+use crate::dem::step::with_busy_workers;
 use crate::io::checkpoint;
 use crate::io::output::RunOutput;
 use crate::io::{packing, read_config, resolve_grading};
@@ -200,7 +201,7 @@ pub fn run(
         seat(p);
         Ok(())
     };
-    let test = rayon::scope(|_| OedometerTest::prepare(&cfg, &grading, pack, &mut seat))
+    let test = with_busy_workers(|| OedometerTest::prepare(&cfg, &grading, pack, &mut seat))
         .map_err(Failure::run)?;
     packing::write_packing_csv(
         &dir.join("packing_initial.csv"),
@@ -251,9 +252,9 @@ fn continue_run(
 ) -> Result<(), Failure> {
     let dir = output.dir.clone();
     output.on_progress = Box::new(progress_reporter(bar.clone(), plain_output()));
-    // On a worker of rayon's pool, so each parallel stage of a step starts without waking the
-    // pool from outside (see `protocol::bench::run_bench`).
-    let result = rayon::scope(|_| test.run_from(cursor, &mut output));
+    // On a worker of rayon's pool, the other workers waiting busily, so each parallel stage of
+    // a step starts without waking a thread (see `with_busy_workers`).
+    let result = with_busy_workers(|| test.run_from(cursor, &mut output));
     bar.finish_and_clear();
     let wall = output.state().wall_seconds_before + started.elapsed().as_secs_f64();
     let interrupted = output.stop.load(std::sync::atomic::Ordering::SeqCst)

@@ -19,6 +19,57 @@ pub const SORT_MIN_PARTICLES: usize = 4096;
 /// Most walls a world may have.
 pub const MAX_WALLS: usize = 8;
 
+/// Runs `f` on a worker of rayon's pool while the pool's other workers wait for work busily:
+/// each polls for jobs (yielding the core to any other runnable thread between polls) instead
+/// of going to sleep, as MPI ranks do. A step splits four stages
+/// over the threads; a worker that slept between them (rayon's workers sleep after a few
+/// microseconds without work) must be woken by the kernel, which on a virtual machine took
+/// about 100 µs per step in the gather alone, a third of the stage. After 2 ms without work
+/// (output, analysis) a waiting worker polls only every 100 µs, so a long serial stretch costs
+/// no more than a mostly idle core. `f` runs on the calling thread when it is a worker already.
+pub fn with_busy_workers<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    /// Tells the waiting workers to stop, also when `f` panics.
+    struct Done<'a>(&'a AtomicBool);
+    impl Drop for Done<'_> {
+        fn drop(&mut self) {
+            self.0.store(true, Ordering::Release);
+        }
+    }
+    let done = AtomicBool::new(false);
+    let started = AtomicUsize::new(0);
+    rayon::scope(|s| {
+        let _done = Done(&done);
+        let others = rayon::current_num_threads().saturating_sub(1);
+        for _ in 0..others {
+            s.spawn(|_| {
+                started.fetch_add(1, Ordering::AcqRel);
+                let mut idle_since = None;
+                while !done.load(Ordering::Acquire) {
+                    if rayon::yield_now() == Some(rayon::Yield::Executed) {
+                        idle_since = None;
+                        continue;
+                    }
+                    let since = *idle_since.get_or_insert_with(Instant::now);
+                    if since.elapsed() > Duration::from_millis(2) {
+                        std::thread::sleep(Duration::from_micros(100));
+                    } else {
+                        // Gives the core to any other runnable thread, and returns at once
+                        // when there is none.
+                        std::thread::yield_now();
+                    }
+                }
+            });
+        }
+        // Every waiting worker must have started before `f` runs: this thread would otherwise
+        // take one of them from its own queue while `f` waits for a stage, and never return.
+        while started.load(Ordering::Acquire) < others {
+            std::thread::yield_now();
+        }
+        f()
+    })
+}
+
 /// Tuning of the time integration.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SolverParameters {
@@ -365,7 +416,11 @@ impl World {
         let c = &self.contacts;
         let half = 0.5 * (c.skin - c.growth_allowance);
         let n = self.particles.len();
-        if rebuilt || self.wall_candidates.stale(&self.walls, n, PARTICLE_CHUNK, half) {
+        if rebuilt
+            || self
+                .wall_candidates
+                .stale(&self.walls, n, PARTICLE_CHUNK, half)
+        {
             self.wall_candidates.build(
                 &c.reference_pos,
                 &self.particles.radius,

@@ -33,11 +33,13 @@ impl WallShape {
     /// kind of shape or the orientation of a plane changed).
     pub fn displacement_since(&self, before: &WallShape) -> f64 {
         match (*self, *before) {
-            (WallShape::Plane { point, normal }, WallShape::Plane { point: p0, normal: n0 })
-                if normal == n0 =>
-            {
-                (point - p0).dot(normal).abs()
-            }
+            (
+                WallShape::Plane { point, normal },
+                WallShape::Plane {
+                    point: p0,
+                    normal: n0,
+                },
+            ) if normal == n0 => (point - p0).dot(normal).abs(),
             (
                 WallShape::CylinderInside {
                     center_x,
@@ -255,7 +257,10 @@ impl WallCandidates {
             || walls
                 .iter()
                 .zip(&self.shapes)
-                .any(|(w, s)| !(w.shape.displacement_since(s) <= half))
+                .any(|(w, s)| {
+                    let d = w.shape.displacement_since(s);
+                    d > half || d.is_nan()
+                })
     }
 
     /// The pairs of chunk `c`.

@@ -167,15 +167,16 @@ pub fn packing_world(pos: &[DVec3], radius: &[f64]) -> Result<World, String> {
 
 /// Runs `warmup` untimed and `steps` timed steps on the benchmark world.
 ///
-/// The loop runs on a worker of rayon's pool (`rayon::scope`), so each parallel stage starts
-/// without waking the pool from outside: on one thread that hand-over cost 8 % of the step.
+/// The loop runs on a worker of rayon's pool while the others wait for work busily
+/// ([`crate::dem::step::with_busy_workers`]): each parallel stage then starts without waking a
+/// thread (from outside the pool, that hand-over cost 8 % of the step on one thread).
 pub fn run_bench(
     w: &mut World,
     warmup: usize,
     steps: usize,
     threads: usize,
 ) -> Result<BenchResult, crate::dem::DemFault> {
-    rayon::scope(|_| run_bench_here(w, warmup, steps, threads))
+    crate::dem::step::with_busy_workers(|| run_bench_here(w, warmup, steps, threads))
 }
 
 fn run_bench_here(

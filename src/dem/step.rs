@@ -487,6 +487,7 @@ impl World {
             .zip(self.chunk_sums.par_iter_mut())
             .zip(self.wall_contacts.buffers(n))
             .enumerate()
+            .with_max_len(1)
             .for_each(|(c, (((((f, t), v), om), s), (old, new)))| {
                 *s = ctx.gather_chunk(c, f, t, v, om, old, new);
             });

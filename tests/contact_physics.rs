@@ -928,3 +928,48 @@ fn spatial_sorting_changes_only_the_rounding() {
         "platen force {fa} against {fb}"
     );
 }
+
+/// A wall that moves through the Verlet skin while the grains stand still (so the pair list is
+/// never rebuilt) still meets them: the gather's wall candidates are made again whenever a wall
+/// has moved half the skin. The force at first touch is Hertz's for the overlap.
+#[test]
+fn a_platen_driven_through_the_skin_meets_a_grain_at_rest() {
+    let p = params(ContactModel::HertzMindlin, &GLASS, 0.5, 1.0);
+    let mut ps = ParticleSet::default();
+    ps.push(DVec3::ZERO, RADIUS, RHO);
+    let skin = 0.1 * RADIUS;
+    let gap = 3.0 * skin;
+    let mut top = plane(DVec3::Z * (RADIUS + gap), -DVec3::Z, p);
+    let dt = 1e-7;
+    // 2.5 % of the skin per step: the candidates are made again every 20 steps or so.
+    top.velocity = -DVec3::Z * (0.025 * skin / dt);
+    let mut w = World::new(ps, vec![top], p, solver(dt, DVec3::ZERO));
+    let rebuilds = w.contacts.rebuilds;
+    let overlap = |w: &World| match w.walls[0].shape {
+        WallShape::Plane { point, .. } => RADIUS - (point.z - w.particles.pos[0].z),
+        _ => unreachable!(),
+    };
+    let mut steps = 0;
+    while overlap(&w) <= 0.0 {
+        assert_eq!(w.last.wall_contacts[0], 0, "no contact before touching");
+        w.step().expect("finite");
+        steps += 1;
+        assert!(steps < 1000, "the platen never reached the grain");
+    }
+    let delta = overlap(&w);
+    let hertz = 4.0 / 3.0 * p.e_star * RADIUS.sqrt() * delta.powf(1.5);
+    let f = -w.last.wall_force[0].z;
+    assert_eq!(w.last.wall_contacts[0], 1, "the contact is found");
+    assert!(
+        (f - hertz).abs() <= 1e-9 * hertz,
+        "force {f} N against Hertz {hertz} N"
+    );
+    assert_eq!(
+        w.contacts.rebuilds, rebuilds,
+        "the pair list was not rebuilt"
+    );
+    println!(
+        "touched after {steps} steps, {:.1} skins of travel",
+        0.025 * steps as f64
+    );
+}

@@ -606,3 +606,36 @@ impl World {
         self.update_neighbours();
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn busy_workers_run_the_job_and_stop_after_it_even_when_it_panics() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .expect("pool");
+        let sum = pool.install(|| {
+            with_busy_workers(|| {
+                // Many parallel passes, as steps make: each one's halves are taken up.
+                (0..200)
+                    .map(|_| (0..10_000u64).into_par_iter().sum::<u64>())
+                    .sum::<u64>()
+            })
+        });
+        assert_eq!(sum, 200 * (10_000 * 9_999 / 2));
+        // Outside any pool, on the global one.
+        assert_eq!(with_busy_workers(|| 7), 7);
+        let panicked = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            pool.install(|| with_busy_workers(|| -> u32 { panic!("job failed") }))
+        }));
+        assert!(panicked.is_err(), "the panic reaches the caller");
+        // The pool is free again: its waiting worker stopped.
+        assert_eq!(
+            pool.install(|| (0..100u32).into_par_iter().sum::<u32>()),
+            4950
+        );
+    }
+}

@@ -254,13 +254,10 @@ impl WallCandidates {
     pub fn stale(&self, walls: &[Wall], n: usize, chunk: usize, half: f64) -> bool {
         self.lists.len() != n.div_ceil(chunk)
             || self.shapes.len() != walls.len()
-            || walls
-                .iter()
-                .zip(&self.shapes)
-                .any(|(w, s)| {
-                    let d = w.shape.displacement_since(s);
-                    d > half || d.is_nan()
-                })
+            || walls.iter().zip(&self.shapes).any(|(w, s)| {
+                let d = w.shape.displacement_since(s);
+                d > half || d.is_nan()
+            })
     }
 
     /// The pairs of chunk `c`.
@@ -392,6 +389,34 @@ mod tests {
     use super::*;
     use crate::dem::materials::{ContactModel, Material};
     use rand::{RngExt, SeedableRng};
+
+    #[test]
+    fn displacement_is_the_farthest_any_point_moved() {
+        let plane = |z: f64, n: DVec3| WallShape::Plane {
+            point: DVec3::new(3.0, -1.0, z),
+            normal: n,
+        };
+        let ring = |x: f64, r: f64| WallShape::CylinderInside {
+            center_x: x,
+            center_y: 0.0,
+            radius: r,
+        };
+        // Along the normal only: sliding in its own plane moves no point of a plane.
+        let moved = WallShape::Plane {
+            point: DVec3::new(5.0, 2.0, -0.25),
+            normal: DVec3::Z,
+        };
+        assert_eq!(moved.displacement_since(&plane(0.0, DVec3::Z)), 0.25);
+        assert_eq!(
+            plane(0.0, DVec3::X).displacement_since(&plane(0.0, DVec3::Z)),
+            f64::INFINITY
+        );
+        assert_eq!(ring(0.5, 2.25).displacement_since(&ring(0.0, 2.0)), 0.75);
+        assert_eq!(
+            ring(0.0, 2.0).displacement_since(&plane(0.0, DVec3::Z)),
+            f64::INFINITY
+        );
+    }
 
     #[test]
     fn clear_of_the_ring_only_when_apart() {

@@ -16,13 +16,7 @@ pub fn solid_fraction_in_cylinder(
 ) -> f64 {
     let r_max = radius.iter().cloned().fold(0.0, f64::max);
     let cell = 2.0 * r_max;
-    let key = |x: DVec3| {
-        [
-            (x.x / cell).floor() as i64,
-            (x.y / cell).floor() as i64,
-            (x.z / cell).floor() as i64,
-        ]
-    };
+    let key = |x: DVec3| crate::math::grid_cell(x, cell);
     let mut grid: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
     for (k, &x) in pos.iter().enumerate() {
         grid.entry(key(x)).or_default().push(k);

@@ -132,6 +132,25 @@ pub fn any_perpendicular(n: DVec3) -> DVec3 {
     n.cross(helper).normalize()
 }
 
+/// `⌊q⌋` as an integer, saturating at the ends of `i64` (NaN gives 0): the same as
+/// `q.floor() as i64` for every `q`, without the call to a software `floor` that x86-64's base
+/// instruction set (no SSE4.1 rounding) otherwise makes.
+#[inline]
+pub fn floor_i64(q: f64) -> i64 {
+    let t = q as i64;
+    t.saturating_sub(((t as f64) > q) as i64)
+}
+
+/// The integer cell `⌊x / cell⌋` of a cubic grid of side `cell` (m) that holds point `x` (m).
+#[inline]
+pub fn grid_cell(x: DVec3, cell: f64) -> [i64; 3] {
+    [
+        floor_i64(x.x / cell),
+        floor_i64(x.y / cell),
+        floor_i64(x.z / cell),
+    ]
+}
+
 /// A random stream keyed by (run seed, key, purpose): the same triple always gives the same
 /// numbers, whatever the thread count or the order in which streams are made.
 pub fn stream(seed: u64, key: u64, purpose: u64) -> rand_chacha::ChaCha8Rng {
@@ -170,6 +189,39 @@ mod tests {
             assert!((tv - v * *l).length() < 1e-12);
         }
         assert!((vals.iter().sum::<f64>() - 5.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn floor_i64_is_floor_everywhere() {
+        let mut qs = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            2.999_999_999_999_999_6,
+            -2.999_999_999_999_999_6,
+            4503599627370495.5,
+            -4503599627370495.5,
+            9.3e18,
+            -9.3e18,
+            9.223_372_036_854_775e18,
+            -9.223_372_036_854_775e18,
+            f64::MAX,
+            f64::MIN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+        ];
+        let mut rng = stream(1, 2, 3);
+        use rand::RngExt;
+        qs.extend((0..10_000).map(|_| rng.random_range(-1e6..1e6)));
+        for q in qs {
+            assert_eq!(floor_i64(q), q.floor() as i64, "q = {q:e}");
+        }
     }
 
     #[test]

@@ -38,13 +38,7 @@ pub fn random_placement<R: Rng + ?Sized>(
 ) -> Result<Vec<DVec3>, String> {
     let r_max = radii.iter().cloned().fold(0.0, f64::max);
     let cell = 2.0 * r_max;
-    let key = |x: DVec3| {
-        [
-            (x.x / cell).floor() as i64,
-            (x.y / cell).floor() as i64,
-            (x.z / cell).floor() as i64,
-        ]
-    };
+    let key = |x: DVec3| crate::math::grid_cell(x, cell);
     let mut grid: std::collections::HashMap<[i64; 3], Vec<usize>> =
         std::collections::HashMap::new();
     let mut pos: Vec<DVec3> = Vec::with_capacity(radii.len());

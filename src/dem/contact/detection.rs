@@ -3,7 +3,7 @@
 //! skin, and looks for partners on its own level and every coarser one, so radii spanning a
 //! factor of 10 or more cost no more than a monodisperse packing of the same count.
 
-use crate::math::DVec3;
+use crate::math::{DVec3, grid_cell};
 use rayon::prelude::*;
 
 /// Particles per parallel work unit; fixed so the output never depends on the thread count.
@@ -14,15 +14,6 @@ struct Level {
     mask: u64,
     start: Vec<u32>,
     items: Vec<u32>,
-}
-
-#[inline]
-fn cell_of(x: DVec3, cell: f64) -> [i64; 3] {
-    [
-        (x.x / cell).floor() as i64,
-        (x.y / cell).floor() as i64,
-        (x.z / cell).floor() as i64,
-    ]
 }
 
 #[inline]
@@ -68,7 +59,7 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
                 .collect();
             let keys: Vec<usize> = members
                 .iter()
-                .map(|&i| hash(cell_of(pos[i as usize], cell), mask))
+                .map(|&i| hash(grid_cell(pos[i as usize], cell), mask))
                 .collect();
             for &k in &keys {
                 start[k + 1] += 1;
@@ -99,7 +90,7 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
             for &i in idx {
                 let (xi, ri, li) = (pos[i], radius[i], lvl[i] as usize);
                 for (l, level) in levels.iter().enumerate().skip(li) {
-                    let c = cell_of(xi, level.cell);
+                    let c = grid_cell(xi, level.cell);
                     for dx in -1..=1 {
                         for dy in -1..=1 {
                             for dz in -1..=1 {
@@ -114,7 +105,7 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
                                 let (a, b) = (level.start[h] as usize, level.start[h + 1] as usize);
                                 for &j in &level.items[a..b] {
                                     let j = j as usize;
-                                    if (l == li && j <= i) || cell_of(pos[j], level.cell) != q {
+                                    if (l == li && j <= i) || grid_cell(pos[j], level.cell) != q {
                                         continue;
                                     }
                                     let cut = ri + radius[j] + skin;

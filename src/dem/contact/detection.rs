@@ -14,6 +14,11 @@ struct Level {
     mask: u64,
     start: Vec<u32>,
     items: Vec<u32>,
+    /// Per item, in item order: its cell, position (m) and radius (m), so the search reads
+    /// them in sequence and never works out a cell again.
+    cells: Vec<[i64; 3]>,
+    pos: Vec<DVec3>,
+    radius: Vec<f64>,
 }
 
 #[inline]
@@ -73,10 +78,17 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
                 items[fill[k] as usize] = i;
                 fill[k] += 1;
             }
+            let cells = items
+                .iter()
+                .map(|&i| grid_cell(pos[i as usize], cell))
+                .collect();
             Level {
                 cell,
                 mask,
                 start,
+                cells,
+                pos: items.iter().map(|&i| pos[i as usize]).collect(),
+                radius: items.iter().map(|&i| radius[i as usize]).collect(),
                 items,
             }
         })
@@ -103,13 +115,13 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
                                 ];
                                 let h = hash(q, level.mask);
                                 let (a, b) = (level.start[h] as usize, level.start[h + 1] as usize);
-                                for &j in &level.items[a..b] {
-                                    let j = j as usize;
-                                    if (l == li && j <= i) || grid_cell(pos[j], level.cell) != q {
+                                for e in a..b {
+                                    let j = level.items[e] as usize;
+                                    if (l == li && j <= i) || level.cells[e] != q {
                                         continue;
                                     }
-                                    let cut = ri + radius[j] + skin;
-                                    if (xi - pos[j]).length_squared() < cut * cut {
+                                    let cut = ri + level.radius[e] + skin;
+                                    if (xi - level.pos[e]).length_squared() < cut * cut {
                                         out.push(if i < j {
                                             (i as u32, j as u32)
                                         } else {

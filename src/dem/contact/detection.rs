@@ -9,9 +9,71 @@ use rayon::prelude::*;
 /// Particles per parallel work unit; fixed so the output never depends on the thread count.
 const CHUNK: usize = 1024;
 
+/// How a grid level finds the bucket of a cell.
+enum Slots {
+    /// Row by row (x fastest) over the box of occupied cells from `lo`, `dims` cells wide:
+    /// the three cells of a row of neighbours are one run of items, and neighbouring rows are
+    /// near in memory. Used when the box holds at most a few cells per particle.
+    Dense { lo: [i64; 3], dims: [i64; 3] },
+    /// A hash of the cell (a sparse or blown-up set of particles).
+    Hashed { mask: u64 },
+}
+
+impl Slots {
+    /// The box of `cells`, when it holds at most `4 × count + 4096` cells.
+    fn for_cells(cells: &[[i64; 3]]) -> Slots {
+        let size = (2 * cells.len().max(1)).next_power_of_two();
+        let hashed = Slots::Hashed {
+            mask: (size - 1) as u64,
+        };
+        let (mut lo, mut hi) = ([i64::MAX; 3], [i64::MIN; 3]);
+        for c in cells {
+            for k in 0..3 {
+                lo[k] = lo[k].min(c[k]);
+                hi[k] = hi[k].max(c[k]);
+            }
+        }
+        let limit = 4 * cells.len() as i64 + 4096;
+        let mut dims = [0i64; 3];
+        let mut volume = 1i64;
+        for k in 0..3 {
+            let Some(d) = hi[k].checked_sub(lo[k]).and_then(|d| d.checked_add(1)) else {
+                return hashed;
+            };
+            dims[k] = d;
+            match volume.checked_mul(d) {
+                Some(v) if v <= limit => volume = v,
+                _ => return hashed,
+            }
+        }
+        if cells.is_empty() {
+            return hashed;
+        }
+        Slots::Dense { lo, dims }
+    }
+
+    /// Number of buckets.
+    fn len(&self) -> usize {
+        match *self {
+            Slots::Dense { dims, .. } => (dims[0] * dims[1] * dims[2]) as usize,
+            Slots::Hashed { mask } => mask as usize + 1,
+        }
+    }
+
+    /// Bucket of an occupied cell.
+    fn of(&self, c: [i64; 3]) -> usize {
+        match *self {
+            Slots::Dense { lo, dims } => {
+                (((c[2] - lo[2]) * dims[1] + (c[1] - lo[1])) * dims[0] + (c[0] - lo[0])) as usize
+            }
+            Slots::Hashed { mask } => hash(c, mask),
+        }
+    }
+}
+
 struct Level {
     cell: f64,
-    mask: u64,
+    slots: Slots,
     start: Vec<u32>,
     items: Vec<u32>,
     /// Per item, in item order: its cell, position (m) and radius (m), so the search reads
@@ -56,16 +118,17 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
     let levels: Vec<Level> = (0..n_levels)
         .map(|l| {
             let cell = base * (1u64 << l) as f64;
-            let size = (2 * counts[l].max(1)).next_power_of_two();
-            let mask = (size - 1) as u64;
-            let mut start = vec![0u32; size + 1];
             let members: Vec<u32> = (0..n as u32)
                 .filter(|&i| lvl[i as usize] as usize == l)
                 .collect();
-            let keys: Vec<usize> = members
+            let member_cells: Vec<[i64; 3]> = members
                 .iter()
-                .map(|&i| hash(grid_cell(pos[i as usize], cell), mask))
+                .map(|&i| grid_cell(pos[i as usize], cell))
                 .collect();
+            let slots = Slots::for_cells(&member_cells);
+            let size = slots.len();
+            let mut start = vec![0u32; size + 1];
+            let keys: Vec<usize> = member_cells.iter().map(|&c| slots.of(c)).collect();
             for &k in &keys {
                 start[k + 1] += 1;
             }
@@ -84,7 +147,7 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
                 .collect();
             Level {
                 cell,
-                mask,
+                slots,
                 start,
                 cells,
                 pos: items.iter().map(|&i| pos[i as usize]).collect(),
@@ -103,30 +166,62 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
                 let (xi, ri, li) = (pos[i], radius[i], lvl[i] as usize);
                 for (l, level) in levels.iter().enumerate().skip(li) {
                     let c = grid_cell(xi, level.cell);
-                    for dx in -1..=1 {
-                        for dy in -1..=1 {
-                            for dz in -1..=1 {
-                                // Wrapping: a blown-up position saturates its cell at
-                                // i64::MAX; the step's fault check reports it, this must not.
-                                let q = [
-                                    c[0].wrapping_add(dx),
-                                    c[1].wrapping_add(dy),
-                                    c[2].wrapping_add(dz),
-                                ];
-                                let h = hash(q, level.mask);
-                                let (a, b) = (level.start[h] as usize, level.start[h + 1] as usize);
-                                for e in a..b {
-                                    let j = level.items[e] as usize;
-                                    if (l == li && j <= i) || level.cells[e] != q {
+                    // The items of buckets `a..b` that lie in cell `q` (any cell when `None`).
+                    let mut scan = |a: usize, b: usize, q: Option<[i64; 3]>| {
+                        for e in a..b {
+                            let j = level.items[e] as usize;
+                            if (l == li && j <= i) || q.is_some_and(|q| level.cells[e] != q) {
+                                continue;
+                            }
+                            let cut = ri + level.radius[e] + skin;
+                            if (xi - level.pos[e]).length_squared() < cut * cut {
+                                out.push(if i < j {
+                                    (i as u32, j as u32)
+                                } else {
+                                    (j as u32, i as u32)
+                                });
+                            }
+                        }
+                    };
+                    match level.slots {
+                        Slots::Dense { lo, dims } => {
+                            // Each row of three neighbouring cells, clipped to the box, is one
+                            // run of items.
+                            let hi = [lo[0] + dims[0], lo[1] + dims[1], lo[2] + dims[2]];
+                            let (xa, xb) = (
+                                c[0].saturating_sub(1).max(lo[0]),
+                                c[0].saturating_add(1).min(hi[0] - 1),
+                            );
+                            for z in c[2].saturating_sub(1).max(lo[2])
+                                ..=c[2].saturating_add(1).min(hi[2] - 1)
+                            {
+                                for y in c[1].saturating_sub(1).max(lo[1])
+                                    ..=c[1].saturating_add(1).min(hi[1] - 1)
+                                {
+                                    if xa > xb {
                                         continue;
                                     }
-                                    let cut = ri + level.radius[e] + skin;
-                                    if (xi - level.pos[e]).length_squared() < cut * cut {
-                                        out.push(if i < j {
-                                            (i as u32, j as u32)
-                                        } else {
-                                            (j as u32, i as u32)
-                                        });
+                                    let a = level.slots.of([xa, y, z]);
+                                    let b = level.slots.of([xb, y, z]) + 1;
+                                    scan(level.start[a] as usize, level.start[b] as usize, None);
+                                }
+                            }
+                        }
+                        Slots::Hashed { mask } => {
+                            for dz in -1..=1 {
+                                for dy in -1..=1 {
+                                    for dx in -1..=1 {
+                                        // Wrapping: a blown-up position saturates its cell at
+                                        // i64::MAX; the step's fault check reports it, this
+                                        // must not.
+                                        let q = [
+                                            c[0].wrapping_add(dx),
+                                            c[1].wrapping_add(dy),
+                                            c[2].wrapping_add(dz),
+                                        ];
+                                        let h = hash(q, mask);
+                                        let (a, b) = (level.start[h], level.start[h + 1]);
+                                        scan(a as usize, b as usize, Some(q));
                                     }
                                 }
                             }
@@ -175,5 +270,34 @@ mod tests {
             let radius: Vec<f64> = pts.iter().map(|p| 0.05 * spread.powf(p.3)).collect();
             prop_assert_eq!(find_pairs(&pos, &radius, skin), find_pairs_brute_force(&pos, &radius, skin));
         }
+
+        /// The same with clusters far apart, whose box of cells is too large to index densely:
+        /// the hashed buckets find the same pairs.
+        #[test]
+        fn sparse_clusters_equal_brute_force(
+            pts in prop::collection::vec((-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0, 0.0f64..1.0, 0usize..3), 2..200),
+            skin in 0.0f64..0.3,
+        ) {
+            let far = [DVec3::ZERO, DVec3::new(300.0, 0.0, 0.0), DVec3::new(-40.0, 250.0, 900.0)];
+            let pos: Vec<DVec3> = pts.iter().map(|p| DVec3::new(p.0, p.1, p.2) + far[p.4]).collect();
+            let radius: Vec<f64> = pts.iter().map(|p| 0.05 * 10f64.powf(p.3)).collect();
+            let cells: Vec<[i64; 3]> = pos.iter().map(|&x| grid_cell(x, 0.1 + skin)).collect();
+            prop_assume!(matches!(Slots::for_cells(&cells), Slots::Hashed { .. }) || pts.iter().all(|p| p.4 == pts[0].4));
+            prop_assert_eq!(find_pairs(&pos, &radius, skin), find_pairs_brute_force(&pos, &radius, skin));
+        }
+    }
+
+    #[test]
+    fn a_compact_packing_is_indexed_densely_and_a_sparse_one_by_hash() {
+        let block: Vec<[i64; 3]> = (0..1000).map(|k| [k % 10, k / 10 % 10, k / 100]).collect();
+        assert!(matches!(
+            Slots::for_cells(&block),
+            Slots::Dense {
+                dims: [10, 10, 10],
+                ..
+            }
+        ));
+        let sparse = [[0, 0, 0], [100_000, 0, 0], [0, 0, i64::MAX]];
+        assert!(matches!(Slots::for_cells(&sparse), Slots::Hashed { .. }));
     }
 }

@@ -401,6 +401,7 @@ impl World {
     /// sorting the particles along a space-filling curve first when there are at least
     /// `spatial_sort_min` (fragments are appended at the end, and would otherwise scatter
     /// the memory accesses of every stage).
+    ///
     /// The wall candidates follow each rebuild, and are made again when a wall has moved half
     /// the skin (they are made from the positions of the last rebuild: which pairs they list
     /// never changes the result, only how many the gather tests).
@@ -414,8 +415,8 @@ impl World {
             self.list_ids = self.particles.id.clone();
         }
         let c = &self.contacts;
-        let half = 0.5 * (c.skin - c.growth_allowance);
         let n = self.particles.len();
+        let half = c.displacement_limit();
         if rebuilt
             || self
                 .wall_candidates

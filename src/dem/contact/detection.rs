@@ -20,7 +20,8 @@ enum Slots {
 }
 
 impl Slots {
-    /// The box of `cells`, when it holds at most `4 × count + 4096` cells.
+    /// Dense over the box of `cells` when it holds at most `4 × count + 4096` cells, else
+    /// hashed (also when there are no cells: the empty box overflows).
     fn for_cells(cells: &[[i64; 3]]) -> Slots {
         let size = (2 * cells.len().max(1)).next_power_of_two();
         let hashed = Slots::Hashed {
@@ -45,9 +46,6 @@ impl Slots {
                 Some(v) if v <= limit => volume = v,
                 _ => return hashed,
             }
-        }
-        if cells.is_empty() {
-            return hashed;
         }
         Slots::Dense { lo, dims }
     }
@@ -111,10 +109,6 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
     };
     let lvl: Vec<u8> = radius.par_iter().map(|&r| level_of(r) as u8).collect();
     let n_levels = lvl.iter().map(|&l| l as usize + 1).max().unwrap_or(1);
-    let mut counts = vec![0usize; n_levels];
-    for &l in &lvl {
-        counts[l as usize] += 1;
-    }
     let levels: Vec<Level> = (0..n_levels)
         .map(|l| {
             let cell = base * (1u64 << l) as f64;
@@ -137,14 +131,12 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
             }
             let mut fill = start.clone();
             let mut items = vec![0u32; members.len()];
-            for (&i, &k) in members.iter().zip(&keys) {
+            let mut cells = vec![[0i64; 3]; members.len()];
+            for ((&i, &k), &c) in members.iter().zip(&keys).zip(&member_cells) {
                 items[fill[k] as usize] = i;
+                cells[fill[k] as usize] = c;
                 fill[k] += 1;
             }
-            let cells = items
-                .iter()
-                .map(|&i| grid_cell(pos[i as usize], cell))
-                .collect();
             Level {
                 cell,
                 slots,

@@ -176,11 +176,16 @@ impl ContactSet {
         if self.reference_pos.len() != pos.len() {
             return true;
         }
-        let half = 0.5 * (self.skin - self.growth_allowance);
-        let lim = half * half;
+        let lim = self.displacement_limit().powi(2);
         pos.par_iter()
             .zip(self.reference_pos.par_iter())
             .any(|(a, b)| (*a - *b).length_squared() > lim)
+    }
+
+    /// How far a particle may move from its position at the last rebuild before the list must
+    /// be rebuilt, m: half the skin left after the growth allowance.
+    pub fn displacement_limit(&self) -> f64 {
+        0.5 * (self.skin - self.growth_allowance)
     }
 
     /// Rebuilds the pair list from the current positions, carrying over the history of every
@@ -599,4 +604,30 @@ fn pair_force(
         reference_force_cap,
     };
     Some((law.force(&kin, h, dt), ca, cb))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::materials::{effective_mass, effective_radius};
+
+    #[test]
+    fn one_division_gives_the_effective_radius_and_mass_to_rounding() {
+        for (ra, rb, ma, mb) in [
+            (1e-4, 1e-4, 1e-8, 1e-8),
+            (5e-6, 1e-3, 1e-12, 1e-5),
+            (0.5, 0.25, 2.0, 7.0),
+        ] {
+            let (r, m) = effective_radius_and_mass(ra, rb, ma, mb);
+            let (r0, m0) = (effective_radius(ra, rb), effective_mass(ma, mb));
+            assert!(
+                (r - r0).abs() <= 4.0 * f64::EPSILON * r0,
+                "{r} against {r0}"
+            );
+            assert!(
+                (m - m0).abs() <= 4.0 * f64::EPSILON * m0,
+                "{m} against {m0}"
+            );
+        }
+    }
 }

@@ -13,8 +13,13 @@ const CHUNK: usize = 1024;
 enum Slots {
     /// Row by row (x fastest) over the box of occupied cells from `lo`, `dims` cells wide:
     /// the three cells of a row of neighbours are one run of items, and neighbouring rows are
-    /// near in memory. Used when the box holds at most a few cells per particle.
-    Dense { lo: [i64; 3], dims: [i64; 3] },
+    /// near in memory. Used when the box holds at most a few cells per particle. `hi` is the
+    /// last cell of the box (inclusive: a blown-up position's cell is `i64::MAX`).
+    Dense {
+        lo: [i64; 3],
+        hi: [i64; 3],
+        dims: [i64; 3],
+    },
     /// A hash of the cell (a sparse or blown-up set of particles).
     Hashed { mask: u64 },
 }
@@ -47,7 +52,7 @@ impl Slots {
                 _ => return hashed,
             }
         }
-        Slots::Dense { lo, dims }
+        Slots::Dense { lo, hi, dims }
     }
 
     /// Number of buckets.
@@ -61,7 +66,7 @@ impl Slots {
     /// Bucket of an occupied cell.
     fn of(&self, c: [i64; 3]) -> usize {
         match *self {
-            Slots::Dense { lo, dims } => {
+            Slots::Dense { lo, dims, .. } => {
                 (((c[2] - lo[2]) * dims[1] + (c[1] - lo[1])) * dims[0] + (c[0] - lo[0])) as usize
             }
             Slots::Hashed { mask } => hash(c, mask),
@@ -176,20 +181,18 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
                         }
                     };
                     match level.slots {
-                        Slots::Dense { lo, dims } => {
+                        Slots::Dense { lo, hi, .. } => {
                             // Each row of three neighbouring cells, clipped to the box, is one
                             // run of items.
-                            let hi = [lo[0] + dims[0], lo[1] + dims[1], lo[2] + dims[2]];
-                            let (xa, xb) = (
-                                c[0].saturating_sub(1).max(lo[0]),
-                                c[0].saturating_add(1).min(hi[0] - 1),
-                            );
-                            for z in c[2].saturating_sub(1).max(lo[2])
-                                ..=c[2].saturating_add(1).min(hi[2] - 1)
-                            {
-                                for y in c[1].saturating_sub(1).max(lo[1])
-                                    ..=c[1].saturating_add(1).min(hi[1] - 1)
-                                {
+                            let near = |k: usize| {
+                                (
+                                    c[k].saturating_sub(1).max(lo[k]),
+                                    c[k].saturating_add(1).min(hi[k]),
+                                )
+                            };
+                            let ((xa, xb), (ya, yb), (za, zb)) = (near(0), near(1), near(2));
+                            for z in za..=zb {
+                                for y in ya..=yb {
                                     if xa > xb {
                                         continue;
                                     }
@@ -276,6 +279,31 @@ mod tests {
             let cells: Vec<[i64; 3]> = pos.iter().map(|&x| grid_cell(x, 0.1 + skin)).collect();
             prop_assume!(matches!(Slots::for_cells(&cells), Slots::Hashed { .. }) || pts.iter().all(|p| p.4 == pts[0].4));
             prop_assert_eq!(find_pairs(&pos, &radius, skin), find_pairs_brute_force(&pos, &radius, skin));
+        }
+    }
+
+    #[test]
+    fn blown_up_positions_neither_panic_nor_pair() {
+        let (inf, nan, big) = (f64::INFINITY, f64::NAN, 1e300);
+        let cases = [
+            // A level whose only cells are at the end of i64: a dense box at i64::MAX.
+            (vec![DVec3::splat(inf), DVec3::splat(inf)], vec![0.1, 0.1]),
+            (vec![DVec3::splat(-inf), DVec3::splat(inf)], vec![0.1, 0.1]),
+            // A NaN grain alone on a coarser level, looked for from the finer one.
+            (
+                vec![DVec3::ZERO, DVec3::new(0.15, 0.0, 0.0), DVec3::splat(nan)],
+                vec![0.1, 0.1, 1.0],
+            ),
+            (
+                vec![DVec3::ZERO, DVec3::splat(big), DVec3::splat(-big)],
+                vec![0.1, 1.0, 1.0],
+            ),
+        ];
+        for (pos, radius) in cases {
+            assert_eq!(
+                find_pairs(&pos, &radius, 0.01),
+                find_pairs_brute_force(&pos, &radius, 0.01)
+            );
         }
     }
 

@@ -1,7 +1,8 @@
-//! Broad phase: a hierarchical spatial-hash grid that finds every pair closer than
-//! `r_i + r_j + skin`. Each particle lives on the level whose cell fits its diameter plus the
-//! skin, and looks for partners on its own level and every coarser one, so radii spanning a
-//! factor of 10 or more cost no more than a monodisperse packing of the same count.
+//! Broad phase: a hierarchical grid that finds every pair closer than `r_i + r_j + skin`. Each
+//! level indexes its cells densely when they fill a compact box, by hash otherwise. Each
+//! particle lives on the level whose cell fits its diameter plus the skin, and looks for
+//! partners on its own level and every coarser one, so radii spanning a factor of 10 or more
+//! cost no more than a monodisperse packing of the same count.
 
 use crate::math::{DVec3, grid_cell};
 use rayon::prelude::*;
@@ -191,11 +192,11 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
                                 )
                             };
                             let ((xa, xb), (ya, yb), (za, zb)) = (near(0), near(1), near(2));
+                            if xa > xb {
+                                continue;
+                            }
                             for z in za..=zb {
                                 for y in ya..=yb {
-                                    if xa > xb {
-                                        continue;
-                                    }
                                     let a = level.slots.of([xa, y, z]);
                                     let b = level.slots.of([xb, y, z]) + 1;
                                     scan(level.start[a] as usize, level.start[b] as usize, None);

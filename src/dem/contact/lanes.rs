@@ -11,7 +11,7 @@
 
 use super::effective_radius_and_mass;
 use super::law::ContactLaw;
-use super::{PairTotals, Reference, Spring};
+use super::{PAIR_CHUNK, PairTotals, Reference, Spring};
 use crate::dem::particles::ParticleSet;
 use crate::math::DVec3;
 
@@ -271,9 +271,88 @@ impl Chunk<'_> {
     }
 }
 
+/// Copies the inputs of pairs `block` (chunk indices, at most [`LANES`]) into the lanes of `b`,
+/// one load per scalar.
 #[inline(always)]
-fn plain_pairs_body(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &mut PairTotals) {
+fn stage_scalar(b: &mut Block, ch: &Chunk, block: &[u16]) {
     let p = ch.p;
+    let put = |v: &mut [L; 3], l: usize, x: DVec3| set3(v, l, x.to_array());
+    for (l, &k) in block.iter().enumerate() {
+        let k = k as usize;
+        let (a, bb) = (ch.i[k] as usize, ch.j[k] as usize);
+        put(&mut b.d, l, p.pos[a] - p.pos[bb]);
+        b.ra[l] = p.radius[a];
+        b.rb[l] = p.radius[bb];
+        put(&mut b.va, l, p.vel[a]);
+        put(&mut b.vb, l, p.vel[bb]);
+        put(&mut b.oa, l, p.omega[a]);
+        put(&mut b.ob, l, p.omega[bb]);
+        b.ma[l] = p.inertial_mass[a];
+        b.mb[l] = p.inertial_mass[bb];
+        put(&mut b.shear, l, ch.spring[k].shear);
+        b.st_prev[l] = ch.spring[k].tangential_stiffness;
+    }
+}
+
+/// [`stage_scalar`] for a full block with AVX-512 gathers: one instruction loads a scalar of
+/// all eight lanes, where the scalar staging takes eight loads and eight stores.
+///
+/// # Safety
+/// The CPU must support AVX-512F, `block` must hold [`LANES`] indices of pairs of `ch`, and the
+/// pairs' particles must be in `ch.p` (as every pair of the list is).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2")]
+unsafe fn stage_gather(b: &mut Block, ch: &Chunk, block: &[u16]) {
+    use std::arch::x86_64::*;
+    let p = ch.p;
+    debug_assert_eq!(block.len(), LANES);
+    debug_assert!(block.iter().all(|&k| (k as usize) < ch.i.len()));
+    // SAFETY: every index is in bounds (the caller's contract: pair indices are below the
+    // chunk's length, particle indices below the particle count), so every gathered address
+    // lies inside its array; `b`'s arrays hold LANES f64 each.
+    unsafe {
+        let k = _mm256_cvtepu16_epi32(_mm_loadu_si128(block.as_ptr().cast()));
+        let ia = _mm256_i32gather_epi32::<4>(ch.i.as_ptr().cast(), k);
+        let ib = _mm256_i32gather_epi32::<4>(ch.j.as_ptr().cast(), k);
+        let three = _mm256_set1_epi32(3);
+        let (a3, b3) = (_mm256_mullo_epi32(ia, three), _mm256_mullo_epi32(ib, three));
+        let k4 = _mm256_slli_epi32::<2>(k);
+        let g = |idx: __m256i, base: *const f64| _mm512_i32gather_pd::<8>(idx, base.cast());
+        let put = |dst: &mut L, v: __m512d| _mm512_storeu_pd(dst.as_mut_ptr(), v);
+        let (pos, vel, omega) = (
+            p.pos.as_ptr().cast::<f64>(),
+            p.vel.as_ptr().cast::<f64>(),
+            p.omega.as_ptr().cast::<f64>(),
+        );
+        let spring = ch.spring.as_ptr().cast::<f64>();
+        for c in 0..3 {
+            let o = _mm256_set1_epi32(c as i32);
+            let (ac, bc) = (_mm256_add_epi32(a3, o), _mm256_add_epi32(b3, o));
+            put(&mut b.d[c], _mm512_sub_pd(g(ac, pos), g(bc, pos)));
+            put(&mut b.va[c], g(ac, vel));
+            put(&mut b.vb[c], g(bc, vel));
+            put(&mut b.oa[c], g(ac, omega));
+            put(&mut b.ob[c], g(bc, omega));
+            put(&mut b.shear[c], g(_mm256_add_epi32(k4, o), spring));
+        }
+        put(&mut b.ra, g(ia, p.radius.as_ptr()));
+        put(&mut b.rb, g(ib, p.radius.as_ptr()));
+        put(&mut b.ma, g(ia, p.inertial_mass.as_ptr()));
+        put(&mut b.mb, g(ib, p.inertial_mass.as_ptr()));
+        let st = _mm256_add_epi32(k4, _mm256_set1_epi32(3));
+        put(&mut b.st_prev, g(st, spring));
+    }
+}
+
+#[inline(always)]
+fn plain_pairs_body(
+    ch: &mut Chunk,
+    idx: &[u16],
+    law: &ContactLaw,
+    dt: f64,
+    t: &mut PairTotals,
+    stage: impl Fn(&mut Block, &Chunk, &[u16]),
+) {
     let c = Constants {
         two_e_star: 2.0 * law.params.e_star,
         eight_g_star: 8.0 * law.params.g_star,
@@ -282,24 +361,9 @@ fn plain_pairs_body(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &
         friction: law.params.friction,
         dt,
     };
-    let put = |v: &mut [L; 3], l: usize, x: DVec3| set3(v, l, x.to_array());
     let mut b = Block::default();
     for block in idx.chunks(LANES) {
-        for (l, &k) in block.iter().enumerate() {
-            let k = k as usize;
-            let (a, bb) = (ch.i[k] as usize, ch.j[k] as usize);
-            put(&mut b.d, l, p.pos[a] - p.pos[bb]);
-            b.ra[l] = p.radius[a];
-            b.rb[l] = p.radius[bb];
-            put(&mut b.va, l, p.vel[a]);
-            put(&mut b.vb, l, p.vel[bb]);
-            put(&mut b.oa, l, p.omega[a]);
-            put(&mut b.ob, l, p.omega[bb]);
-            b.ma[l] = p.inertial_mass[a];
-            b.mb[l] = p.inertial_mass[bb];
-            put(&mut b.shear, l, ch.spring[k].shear);
-            b.st_prev[l] = ch.spring[k].tangential_stiffness;
-        }
+        stage(&mut b, ch, block);
         evaluate(&mut b, &c);
         for (l, &k) in block.iter().enumerate() {
             let k = k as usize;
@@ -332,7 +396,21 @@ fn plain_pairs_body(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn plain_pairs_avx2(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &mut PairTotals) {
-    plain_pairs_body(ch, idx, law, dt, t)
+    plain_pairs_body(ch, idx, law, dt, t, stage_scalar)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2")]
+fn plain_pairs_avx512(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &mut PairTotals) {
+    plain_pairs_body(ch, idx, law, dt, t, |b, ch, block| {
+        if block.len() == LANES {
+            // SAFETY: this function runs only where the CPU has AVX-512F; the block is full
+            // and holds pairs of `ch`.
+            unsafe { stage_gather(b, ch, block) }
+        } else {
+            stage_scalar(b, ch, block)
+        }
+    })
 }
 
 /// Evaluates the plain Hertz–Mindlin pairs `idx` (indices into the chunk, all overlapping,
@@ -346,11 +424,143 @@ pub(super) fn plain_pairs(
     t: &mut PairTotals,
 ) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, checked just above.
-        return unsafe { plain_pairs_avx2(ch, idx, law, dt, t) };
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F (and so AVX2), checked just above.
+            return unsafe { plain_pairs_avx512(ch, idx, law, dt, t) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { plain_pairs_avx2(ch, idx, law, dt, t) };
+        }
     }
-    plain_pairs_body(ch, idx, law, dt, t)
+    plain_pairs_body(ch, idx, law, dt, t, stage_scalar)
+}
+
+/// The pairs of one chunk sorted by what the force stage does with them: chunk indices, each
+/// list in pair order.
+pub(super) struct Sorted {
+    lists: [[u16; PAIR_CHUNK]; 3],
+    len: [usize; 3],
+}
+
+impl Default for Sorted {
+    fn default() -> Self {
+        Sorted {
+            lists: [[0; PAIR_CHUNK]; 3],
+            len: [0; 3],
+        }
+    }
+}
+
+impl Sorted {
+    /// Overlapping pairs for the lane kernel.
+    pub fn plain(&self) -> &[u16] {
+        &self.lists[0][..self.len[0]]
+    }
+    /// Overlapping pairs for the scalar law (reference overlap, rolling resistance, linear law).
+    pub fn special(&self) -> &[u16] {
+        &self.lists[1][..self.len[1]]
+    }
+    /// Pairs apart.
+    pub fn apart(&self) -> &[u16] {
+        &self.lists[2][..self.len[2]]
+    }
+}
+
+/// Sorts pairs `from..` of the chunk, one at a time and without branches (so neither law
+/// mispredicts a branch per pair). `simple`: the lane kernel applies to the model;
+/// `decaying[k]`: pair `k` is inside a reference overlap.
+#[inline(always)]
+fn sort_pairs_from(ch: &Chunk, simple: bool, decaying: &[bool], from: usize, s: &mut Sorted) {
+    let p = ch.p;
+    for (k, &dec) in decaying.iter().enumerate().take(ch.i.len()).skip(from) {
+        let (a, b) = (ch.i[k] as usize, ch.j[k] as usize);
+        let reach = p.radius[a] + p.radius[b];
+        let near = (p.pos[a] - p.pos[b]).length_squared() < reach * reach;
+        let simple = simple && !dec;
+        for (list, go) in [near && simple, near && !simple, !near]
+            .into_iter()
+            .enumerate()
+        {
+            s.lists[list][s.len[list]] = k as u16;
+            s.len[list] += go as usize;
+        }
+    }
+}
+
+/// [`sort_pairs_from`] eight pairs at a time: AVX-512 gathers of the positions and radii, one
+/// comparison for the eight, and compressed stores of the indices into the three lists.
+///
+/// # Safety
+/// The CPU must support AVX-512F, VL, BW and VBMI2; the pairs' particles must be in `ch.p`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512vbmi2,avx2")]
+unsafe fn sort_pairs_avx512(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut Sorted) {
+    use std::arch::x86_64::*;
+    let p = ch.p;
+    let n = ch.i.len();
+    let full = n - n % LANES;
+    debug_assert!(decaying.len() >= n && n <= PAIR_CHUNK);
+    // SAFETY: `k0 + LANES <= n` for the loads of `i`, `j` and `decaying`; the particle indices
+    // of the pair list are below the particle count, so every gathered address lies in its
+    // array; each list has room for all `n` indices.
+    unsafe {
+        let pos = p.pos.as_ptr().cast::<f64>();
+        let radius = p.radius.as_ptr();
+        let g = |idx: __m256i, base: *const f64| _mm512_i32gather_pd::<8>(idx, base.cast());
+        let three = _mm256_set1_epi32(3);
+        let lane = _mm_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7);
+        for k0 in (0..full).step_by(LANES) {
+            let ia = _mm256_loadu_si256(ch.i.as_ptr().add(k0).cast());
+            let ib = _mm256_loadu_si256(ch.j.as_ptr().add(k0).cast());
+            let (a3, b3) = (_mm256_mullo_epi32(ia, three), _mm256_mullo_epi32(ib, three));
+            // (x² + y²) + z², as `DVec3::length_squared`, so the lists are those of the scalar sort.
+            let mut d2 = _mm512_setzero_pd();
+            for c in 0..3 {
+                let o = _mm256_set1_epi32(c);
+                let d = _mm512_sub_pd(
+                    g(_mm256_add_epi32(a3, o), pos),
+                    g(_mm256_add_epi32(b3, o), pos),
+                );
+                let dd = _mm512_mul_pd(d, d);
+                d2 = if c == 0 { dd } else { _mm512_add_pd(d2, dd) };
+            }
+            let reach = _mm512_add_pd(g(ia, radius), g(ib, radius));
+            let near = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(d2, _mm512_mul_pd(reach, reach));
+            let dec = _mm_loadl_epi64(decaying.as_ptr().add(k0).cast());
+            let easy = if simple {
+                !(_mm_test_epi8_mask(dec, dec) as u8)
+            } else {
+                0
+            };
+            let ks = _mm_add_epi16(_mm_set1_epi16(k0 as i16), lane);
+            for (list, mask) in [near & easy, near & !easy, !near].into_iter().enumerate() {
+                let at = s.lists[list].as_mut_ptr().add(s.len[list]);
+                _mm_mask_compressstoreu_epi16(at.cast(), mask, ks);
+                s.len[list] += mask.count_ones() as usize;
+            }
+        }
+    }
+    sort_pairs_from(ch, simple, decaying, full, s);
+}
+
+/// Sorts the pairs of a chunk into `s` (emptied first): overlapping ones for the lane kernel
+/// where `simple` (the model is plain Hertz–Mindlin) and the pair is not `decaying` (inside a
+/// reference overlap, by chunk index), other overlapping ones for the scalar law, and the rest.
+pub(super) fn sort_pairs(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut Sorted) {
+    s.len = [0; 3];
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512vl")
+        && std::arch::is_x86_feature_detected!("avx512bw")
+        && std::arch::is_x86_feature_detected!("avx512vbmi2")
+    {
+        // SAFETY: the CPU has the features, checked just above; the chunk's pairs are pairs
+        // of its particle set.
+        return unsafe { sort_pairs_avx512(ch, simple, decaying, s) };
+    }
+    sort_pairs_from(ch, simple, decaying, 0, s)
 }
 
 #[cfg(test)]
@@ -439,7 +649,10 @@ mod tests {
         };
         let dispatched = run(plain_pairs);
         // The portable build of the kernel gives the same bits as the dispatched one.
-        assert_eq!(dispatched, run(plain_pairs_body));
+        assert_eq!(
+            dispatched,
+            run(|ch, idx, law, dt, t| plain_pairs_body(ch, idx, law, dt, t, stage_scalar))
+        );
         let (hist, force, torque, fnm, t) = dispatched;
 
         let mut expect = PairTotals::default();
@@ -476,5 +689,52 @@ mod tests {
             sliding > 0 && stuck > 0,
             "both regimes covered: {sliding} sliding, {stuck} sticking"
         );
+    }
+
+    #[test]
+    fn the_vector_sort_of_pairs_is_the_scalar_one() {
+        // Pairs overlapping, touching nowhere, exactly at contact, and with a NaN position.
+        let (mut p, i, j, mut spring) = pairs(3 * LANES + 5, 11);
+        let n = i.len();
+        for k in (0..n).step_by(3) {
+            let b = j[k] as usize;
+            p.pos[b] += DVec3::new(0.0, 0.0, 5e-3);
+        }
+        let exact = j[1] as usize;
+        p.pos[exact] =
+            p.pos[i[1] as usize] - DVec3::new(p.radius[i[1] as usize] + p.radius[exact], 0.0, 0.0);
+        p.pos[j[2] as usize].x = f64::NAN;
+        let decaying: Vec<bool> = (0..n).map(|k| k % 5 == 0).collect();
+        for simple in [true, false] {
+            for len in [n, n - 5, LANES, 3] {
+                let ch = Chunk {
+                    p: &p,
+                    base: 0,
+                    i: &i[..len],
+                    j: &j[..len],
+                    spring: &mut spring[..len],
+                    rolling: &mut [],
+                    references: &mut [],
+                    force: &mut [],
+                    torque: &mut [],
+                    normal_force: &mut [],
+                };
+                let (mut fast, mut slow) = (Sorted::default(), Sorted::default());
+                sort_pairs(&ch, simple, &decaying, &mut fast);
+                sort_pairs_from(&ch, simple, &decaying, 0, &mut slow);
+                assert_eq!(fast.plain(), slow.plain());
+                assert_eq!(fast.special(), slow.special());
+                assert_eq!(fast.apart(), slow.apart());
+                let all = fast.plain().len() + fast.special().len() + fast.apart().len();
+                assert_eq!(all, len, "every pair in one list");
+                // The lane kernel takes no pair where it does not apply, nor a decaying one.
+                assert_eq!(fast.plain().is_empty(), !simple || len < LANES);
+                assert!(fast.plain().iter().all(|&k| !decaying[k as usize]));
+                if len == n {
+                    assert!(fast.apart().contains(&1) && fast.apart().contains(&2));
+                    assert!(fast.special().contains(&5), "overlapping and decaying");
+                }
+            }
+        }
     }
 }

@@ -469,25 +469,12 @@ fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f
     for r in ch.references.iter().filter(|r| r.delta_ref != 0.0) {
         decaying[r.pair as usize - ch.base] = true;
     }
-    // Branch-free sort into the three lists, so neither law mispredicts a branch per pair.
-    let (mut plain, mut special, mut apart) =
-        ([0u16; PAIR_CHUNK], [0u16; PAIR_CHUNK], [0u16; PAIR_CHUNK]);
-    let (mut n_plain, mut n_special, mut n_apart) = (0, 0, 0);
-    for (k, &dec) in decaying.iter().enumerate().take(ch.spring.len()) {
-        let (a, b) = (ch.i[k] as usize, ch.j[k] as usize);
-        let reach = p.radius[a] + p.radius[b];
-        let near = (p.pos[a] - p.pos[b]).length_squared() < reach * reach;
-        let simple = lanes_apply && !dec;
-        plain[n_plain] = k as u16;
-        special[n_special] = k as u16;
-        apart[n_apart] = k as u16;
-        n_plain += (near && simple) as usize;
-        n_special += (near && !simple) as usize;
-        n_apart += !near as usize;
-    }
+    let mut sorted = lanes::Sorted::default();
+    lanes::sort_pairs(ch, lanes_apply, &decaying, &mut sorted);
+    let (plain, special, apart) = (sorted.plain(), sorted.special(), sorted.apart());
     let mut t = PairTotals::default();
-    lanes::plain_pairs(ch, &plain[..n_plain], law, dt, &mut t);
-    for &k in &special[..n_special] {
+    lanes::plain_pairs(ch, plain, law, dt, &mut t);
+    for &k in special {
         let k = k as usize;
         let (a, b) = (ch.i[k] as usize, ch.j[k] as usize);
         let r = ch.reference_of(k);
@@ -527,7 +514,7 @@ fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f
         }
     }
     // Apart: no force, and the contact forgets its history.
-    for &k in &apart[..n_apart] {
+    for &k in apart {
         ch.clear(k as usize);
     }
     t

@@ -254,6 +254,20 @@ impl Chunk<'_> {
     /// Forgets pair `k`: no force, no history.
     #[inline(always)]
     pub fn clear(&mut self, k: usize) {
+        // Most pairs apart were apart in the last step too: reading that they are clear costs
+        // less than writing them again.
+        let zero = |v: DVec3| (v.x.to_bits() | v.y.to_bits() | v.z.to_bits()) == 0;
+        if self.rolling.is_empty()
+            && self.references.is_empty()
+            && self.normal_force[k].to_bits() == 0
+            && zero(self.force[k])
+            && zero(self.spring[k].shear)
+            && self.spring[k].tangential_stiffness.to_bits() == 0
+            && zero(self.torque[2 * k])
+            && zero(self.torque[2 * k + 1])
+        {
+            return;
+        }
         self.spring[k] = Spring::default();
         if let Some(m) = self.rolling.get_mut(k) {
             *m = DVec3::ZERO;

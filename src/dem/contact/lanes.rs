@@ -5,9 +5,13 @@
 //! [`ContactLaw::force`] after [`super::pair_geometry`]-style kinematics, so its results are
 //! bit-identical to the scalar law (tested). Written as loops over lanes without branches
 //! (both sides of every choice are computed and one is selected), the compiler turns it into
-//! SIMD code; on x86-64 a copy compiled for AVX2 is chosen at run time. Neither Rust nor LLVM
-//! fuses or reorders floating-point operations without being asked, so every build and every
-//! CPU gives the same bits.
+//! SIMD code; on x86-64 a copy compiled for AVX2 is chosen at run time, or one for AVX-512
+//! that also loads its inputs with gathers. Neither Rust nor LLVM fuses or reorders
+//! floating-point operations without being asked, so every build and every CPU gives the same
+//! bits.
+//!
+//! Also here: the sort of a chunk's pairs into those the kernel takes, those the scalar law
+//! takes and those apart, with an AVX-512 version of it.
 
 use super::effective_radius_and_mass;
 use super::law::ContactLaw;
@@ -17,6 +21,20 @@ use crate::math::DVec3;
 
 /// Pairs evaluated together.
 pub const LANES: usize = 8;
+
+/// Lanes of one AVX-512 gather of `f64` (eight 32-bit indices).
+#[cfg(target_arch = "x86_64")]
+const GATHER: usize = 8;
+#[cfg(target_arch = "x86_64")]
+const _: () = assert!(
+    LANES == GATHER,
+    "stage_gather fills a block with one gather per scalar"
+);
+
+/// The gathers index `f64` arrays with 32-bit `3 × particle + component`: worlds of more
+/// particles than this take the scalar loads.
+#[cfg(target_arch = "x86_64")]
+const GATHER_MAX_PARTICLES: usize = (i32::MAX as usize) / 4;
 
 type L = [f64; LANES];
 
@@ -312,8 +330,9 @@ fn stage_scalar(b: &mut Block, ch: &Chunk, block: &[u16]) {
 /// all eight lanes, where the scalar staging takes eight loads and eight stores.
 ///
 /// # Safety
-/// The CPU must support AVX-512F, `block` must hold [`LANES`] indices of pairs of `ch`, and the
-/// pairs' particles must be in `ch.p` (as every pair of the list is).
+/// The CPU must support AVX-512F, `block` must hold [`LANES`] indices of pairs of `ch`, the
+/// pairs' particles must be in `ch.p` (as every pair of the list is), and `ch.p` must hold at
+/// most [`GATHER_MAX_PARTICLES`].
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2")]
 unsafe fn stage_gather(b: &mut Block, ch: &Chunk, block: &[u16]) {
@@ -321,9 +340,10 @@ unsafe fn stage_gather(b: &mut Block, ch: &Chunk, block: &[u16]) {
     let p = ch.p;
     debug_assert_eq!(block.len(), LANES);
     debug_assert!(block.iter().all(|&k| (k as usize) < ch.i.len()));
+    debug_assert!(p.len() <= GATHER_MAX_PARTICLES);
     // SAFETY: every index is in bounds (the caller's contract: pair indices are below the
-    // chunk's length, particle indices below the particle count), so every gathered address
-    // lies inside its array; `b`'s arrays hold LANES f64 each.
+    // chunk's length, particle indices below the particle count, whose triple fits an i32),
+    // so every gathered address lies inside its array; `b`'s arrays hold LANES f64 each.
     unsafe {
         let k = _mm256_cvtepu16_epi32(_mm_loadu_si128(block.as_ptr().cast()));
         let ia = _mm256_i32gather_epi32::<4>(ch.i.as_ptr().cast(), k);
@@ -418,8 +438,8 @@ fn plain_pairs_avx2(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &
 fn plain_pairs_avx512(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &mut PairTotals) {
     plain_pairs_body(ch, idx, law, dt, t, |b, ch, block| {
         if block.len() == LANES {
-            // SAFETY: this function runs only where the CPU has AVX-512F; the block is full
-            // and holds pairs of `ch`.
+            // SAFETY: this function runs only where the CPU has AVX-512F and the particles
+            // are at most GATHER_MAX_PARTICLES; the block is full and holds pairs of `ch`.
             unsafe { stage_gather(b, ch, block) }
         } else {
             stage_scalar(b, ch, block)
@@ -439,8 +459,9 @@ pub(super) fn plain_pairs(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports AVX-512F (and so AVX2), checked just above.
+        if std::arch::is_x86_feature_detected!("avx512f") && ch.p.len() <= GATHER_MAX_PARTICLES {
+            // SAFETY: the CPU supports AVX-512F (and so AVX2), and the gathers' indices fit,
+            // both checked just above.
             return unsafe { plain_pairs_avx512(ch, idx, law, dt, t) };
         }
         if std::arch::is_x86_feature_detected!("avx2") {
@@ -507,25 +528,26 @@ fn sort_pairs_from(ch: &Chunk, simple: bool, decaying: &[bool], from: usize, s: 
 /// comparison for the eight, and compressed stores of the indices into the three lists.
 ///
 /// # Safety
-/// The CPU must support AVX-512F, VL, BW and VBMI2; the pairs' particles must be in `ch.p`.
+/// The CPU must support AVX-512F, VL, BW and VBMI2; the pairs' particles must be in `ch.p`,
+/// which must hold at most [`GATHER_MAX_PARTICLES`].
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512vbmi2,avx2")]
 unsafe fn sort_pairs_avx512(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut Sorted) {
     use std::arch::x86_64::*;
     let p = ch.p;
     let n = ch.i.len();
-    let full = n - n % LANES;
-    debug_assert!(decaying.len() >= n && n <= PAIR_CHUNK);
-    // SAFETY: `k0 + LANES <= n` for the loads of `i`, `j` and `decaying`; the particle indices
-    // of the pair list are below the particle count, so every gathered address lies in its
-    // array; each list has room for all `n` indices.
+    let full = n - n % GATHER;
+    debug_assert!(decaying.len() >= n && n <= PAIR_CHUNK && p.len() <= GATHER_MAX_PARTICLES);
+    // SAFETY: `k0 + GATHER <= n` for the loads of `i`, `j` and `decaying`; the particle indices
+    // of the pair list are below the particle count, whose triple fits an i32, so every
+    // gathered address lies in its array; each list has room for all `n` indices.
     unsafe {
         let pos = p.pos.as_ptr().cast::<f64>();
         let radius = p.radius.as_ptr();
         let g = |idx: __m256i, base: *const f64| _mm512_i32gather_pd::<8>(idx, base.cast());
         let three = _mm256_set1_epi32(3);
         let lane = _mm_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7);
-        for k0 in (0..full).step_by(LANES) {
+        for k0 in (0..full).step_by(GATHER) {
             let ia = _mm256_loadu_si256(ch.i.as_ptr().add(k0).cast());
             let ib = _mm256_loadu_si256(ch.j.as_ptr().add(k0).cast());
             let (a3, b3) = (_mm256_mullo_epi32(ia, three), _mm256_mullo_epi32(ib, three));
@@ -565,13 +587,14 @@ unsafe fn sort_pairs_avx512(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut
 pub(super) fn sort_pairs(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut Sorted) {
     s.len = [0; 3];
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f")
+    if ch.p.len() <= GATHER_MAX_PARTICLES
+        && std::arch::is_x86_feature_detected!("avx512f")
         && std::arch::is_x86_feature_detected!("avx512vl")
         && std::arch::is_x86_feature_detected!("avx512bw")
         && std::arch::is_x86_feature_detected!("avx512vbmi2")
     {
-        // SAFETY: the CPU has the features, checked just above; the chunk's pairs are pairs
-        // of its particle set.
+        // SAFETY: the CPU has the features and the gathers' indices fit, checked just above;
+        // the chunk's pairs are pairs of its particle set.
         return unsafe { sort_pairs_avx512(ch, simple, decaying, s) };
     }
     sort_pairs_from(ch, simple, decaying, 0, s)

@@ -189,6 +189,7 @@ fn small_run_writes_the_contract() {
         "max_stress_pa",
         "steps",
         "wall_seconds",
+        "particle_steps",
         "particle_steps_per_second",
         "solver",
     ] {

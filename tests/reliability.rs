@@ -146,8 +146,12 @@ fn stopped_anywhere_and_resumed_the_run_is_bit_identical() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(String::from_utf8_lossy(&out.stderr).contains("grainbreak resume"));
+    // Each checkpoint carries the wall time of the run so far, so a resumed run's wall time
+    // counts its earlier sessions.
+    let mut wall_before = Vec::new();
     for s in &stops[1..] {
         let (ck, _) = checkpoint::read(&parts).unwrap();
+        wall_before.push(ck.output.wall_seconds_before);
         if ck.test.world.step >= *s {
             continue; // the previous stop's check was already past this point
         }
@@ -164,8 +168,38 @@ fn stopped_anywhere_and_resumed_the_run_is_bit_identical() {
             String::from_utf8_lossy(&out.stderr)
         );
     }
+    wall_before.push(
+        checkpoint::read(&parts)
+            .unwrap()
+            .0
+            .output
+            .wall_seconds_before,
+    );
     ok(&["resume", parts.to_str().unwrap(), "--threads", "1"]);
     assert_same_results(&whole, &parts);
+    assert!(
+        wall_before[0] > 0.0 && wall_before.windows(2).all(|w| w[1] >= w[0]),
+        "the wall time carried by the checkpoints: {wall_before:?}"
+    );
+    let summary = |dir: &Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap()
+    };
+    let (whole_s, parts_s) = (summary(&whole), summary(&parts));
+    assert!(parts_s["wall_seconds"].as_f64().unwrap() > *wall_before.last().unwrap());
+    // The work done, in particle-steps, is that of the unbroken run, and it is the particle
+    // count summed over the steps: less than the final count times the steps, since grains
+    // crushed.
+    assert_eq!(parts_s["particle_steps"], whole_s["particle_steps"]);
+    let ps = whole_s["particle_steps"].as_u64().unwrap();
+    let (n0, n1, steps) = (
+        whole_s["n_particles_initial"].as_u64().unwrap(),
+        whole_s["n_particles_final"].as_u64().unwrap(),
+        whole_s["steps"].as_u64().unwrap(),
+    );
+    assert!(
+        n1 > n0 && n0 * steps < ps && ps < n1 * steps,
+        "{ps} particle-steps"
+    );
 
     // A finished run says so and changes nothing.
     let before = std::fs::read(parts.join("summary.json")).unwrap();

@@ -251,12 +251,13 @@ fn continue_run(
     started: Instant,
 ) -> Result<(), Failure> {
     let dir = output.dir.clone();
+    output.start_session(started);
     output.on_progress = Box::new(progress_reporter(bar.clone(), plain_output()));
     // On a worker of rayon's pool, the other workers waiting busily, so each parallel stage of
     // a step starts without waking a thread (see `with_busy_workers`).
     let result = with_busy_workers(|| test.run_from(cursor, &mut output));
     bar.finish_and_clear();
-    let wall = output.state().wall_seconds_before + started.elapsed().as_secs_f64();
+    let wall = output.wall_seconds();
     let interrupted = output.stop.load(std::sync::atomic::Ordering::SeqCst)
         || result.as_ref().is_err_and(|e| {
             matches!(e.downcast_ref::<StageError>(), Some(StageError::Stopped(m)) if m == STOPPED)
@@ -339,7 +340,6 @@ fn summary_json(
     let w = &t.world;
     let c = &t.config;
     let tm = w.timers;
-    let total_particle_steps = w.particles.len() as f64 * w.step as f64;
     serde_json::json!({
         "version": env!("CARGO_PKG_VERSION"),
         "seed": c.solver.seed,
@@ -357,7 +357,8 @@ fn summary_json(
         "steps_loading": run_steps,
         "steps_preparation": t.preparation.steps,
         "wall_seconds": wall,
-        "particle_steps_per_second": total_particle_steps / wall.max(1e-9),
+        "particle_steps": w.particle_steps,
+        "particle_steps_per_second": w.particle_steps as f64 / wall.max(1e-9),
         "cell_diameter_m": 2.0 * t.cell.radius_m,
         "initial_height_m": t.initial_height,
         "d50_initial_m": t.d50,

@@ -302,6 +302,9 @@ pub struct World {
     pub torque: Vec<DVec3>,
     /// Steps taken.
     pub step: u64,
+    /// Particles summed over the steps taken: the work done, in particle-steps (with crushing
+    /// the particle count grows, so it is not the final count times the steps).
+    pub particle_steps: u64,
     /// Simulated time, s.
     pub time: f64,
     /// Cumulative energy terms.
@@ -345,6 +348,7 @@ impl World {
             force: vec![DVec3::ZERO; n],
             torque: vec![DVec3::ZERO; n],
             step: 0,
+            particle_steps: 0,
             time: 0.0,
             energy: EnergyLedger::default(),
             last: StepReport::default(),
@@ -388,6 +392,7 @@ impl World {
                 0.5 * (old_wall_force[k] + self.last.wall_force[k]).dot(w.velocity) * dt;
         }
         self.step += 1;
+        self.particle_steps += self.particles.len() as u64;
         self.time += dt;
         let t5 = Instant::now();
         self.timers.integrate += (t1 - t0) + (t5 - t4);

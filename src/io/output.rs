@@ -35,7 +35,8 @@ pub struct OutputState {
     histogram_rows: Vec<HistogramRow>,
     vtk_entries: Vec<(f64, String)>,
     contact_entries: Vec<(f64, String)>,
-    /// Wall time of the earlier sessions of a resumed run, s.
+    /// Wall time of the earlier sessions of a resumed run, s: at a checkpoint, the run's wall
+    /// time so far.
     pub wall_seconds_before: f64,
 }
 
@@ -53,6 +54,10 @@ pub struct RunOutput {
     /// Wall time between checkpoints inside a stage (`None`: only at recorded states).
     pub checkpoint_every: Option<std::time::Duration>,
     last_checkpoint: std::time::Instant,
+    /// Wall time of the sessions before this one (from the checkpoint it continues), s.
+    wall_before_session: f64,
+    /// When this session started, for the wall time a checkpoint carries over.
+    session_started: std::time::Instant,
     /// Stop (as a signal would) at the first equilibrium check at or after this step.
     pub stop_at_step: Option<u64>,
     stop_hit: bool,
@@ -76,6 +81,7 @@ impl RunOutput {
 
     /// The writer of an existing run folder, continuing from a checkpoint's state.
     pub fn with_state(dir: &Path, vtk: bool, state: OutputState) -> Self {
+        let wall_before_session = state.wall_seconds_before;
         RunOutput {
             dir: dir.into(),
             vtk,
@@ -84,6 +90,8 @@ impl RunOutput {
             stop: Default::default(),
             checkpoint_every: None,
             last_checkpoint: std::time::Instant::now(),
+            wall_before_session,
+            session_started: std::time::Instant::now(),
             stop_at_step: None,
             stop_hit: false,
         }
@@ -100,6 +108,16 @@ impl RunOutput {
     /// What it holds (for a checkpoint).
     pub fn state(&self) -> &OutputState {
         &self.state
+    }
+
+    /// Starts this session's clock (the time its checkpoints carry over to a resumed run).
+    pub fn start_session(&mut self, started: std::time::Instant) {
+        self.session_started = started;
+    }
+
+    /// Wall time of the whole run so far, s: the earlier sessions' and this one's.
+    pub fn wall_seconds(&self) -> f64 {
+        self.wall_before_session + self.session_started.elapsed().as_secs_f64()
     }
 
     fn stopping(&self) -> bool {
@@ -370,6 +388,7 @@ impl Observer for RunOutput {
         test: &OedometerTest,
         cursor: &crate::protocol::Cursor,
     ) -> anyhow::Result<()> {
+        self.state.wall_seconds_before = self.wall_seconds();
         super::checkpoint::write(&self.dir, cursor, test, &self.state)?;
         self.last_checkpoint = std::time::Instant::now();
         Ok(())

@@ -326,6 +326,29 @@ fn stage_scalar(b: &mut Block, ch: &Chunk, block: &[u16]) {
     }
 }
 
+/// The `f64` indices of the components of `DVec3` elements `i` (eight of them): `3i + c` for
+/// `c` = 0, 1, 2. Exact for at most [`GATHER_MAX_PARTICLES`] elements.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2")]
+#[inline]
+fn component_indices(i: std::arch::x86_64::__m256i) -> [std::arch::x86_64::__m256i; 3] {
+    use std::arch::x86_64::*;
+    let i3 = _mm256_mullo_epi32(i, _mm256_set1_epi32(3));
+    [0, 1, 2].map(|c| _mm256_add_epi32(i3, _mm256_set1_epi32(c)))
+}
+
+/// Eight `f64` of the array at `base`, at indices `idx`.
+///
+/// # Safety
+/// The CPU must support AVX-512F; every index must lie inside the array.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2")]
+#[inline]
+unsafe fn gather(idx: std::arch::x86_64::__m256i, base: *const f64) -> std::arch::x86_64::__m512d {
+    // SAFETY: the caller's contract.
+    unsafe { std::arch::x86_64::_mm512_i32gather_pd::<8>(idx, base.cast()) }
+}
+
 /// [`stage_scalar`] for a full block with AVX-512 gathers: one instruction loads a scalar of
 /// all eight lanes, where the scalar staging takes eight loads and eight stores.
 ///
@@ -348,10 +371,8 @@ unsafe fn stage_gather(b: &mut Block, ch: &Chunk, block: &[u16]) {
         let k = _mm256_cvtepu16_epi32(_mm_loadu_si128(block.as_ptr().cast()));
         let ia = _mm256_i32gather_epi32::<4>(ch.i.as_ptr().cast(), k);
         let ib = _mm256_i32gather_epi32::<4>(ch.j.as_ptr().cast(), k);
-        let three = _mm256_set1_epi32(3);
-        let (a3, b3) = (_mm256_mullo_epi32(ia, three), _mm256_mullo_epi32(ib, three));
+        let (a3, b3) = (component_indices(ia), component_indices(ib));
         let k4 = _mm256_slli_epi32::<2>(k);
-        let g = |idx: __m256i, base: *const f64| _mm512_i32gather_pd::<8>(idx, base.cast());
         let put = |dst: &mut L, v: __m512d| _mm512_storeu_pd(dst.as_mut_ptr(), v);
         let (pos, vel, omega) = (
             p.pos.as_ptr().cast::<f64>(),
@@ -361,20 +382,20 @@ unsafe fn stage_gather(b: &mut Block, ch: &Chunk, block: &[u16]) {
         let spring = ch.spring.as_ptr().cast::<f64>();
         for c in 0..3 {
             let o = _mm256_set1_epi32(c as i32);
-            let (ac, bc) = (_mm256_add_epi32(a3, o), _mm256_add_epi32(b3, o));
-            put(&mut b.d[c], _mm512_sub_pd(g(ac, pos), g(bc, pos)));
-            put(&mut b.va[c], g(ac, vel));
-            put(&mut b.vb[c], g(bc, vel));
-            put(&mut b.oa[c], g(ac, omega));
-            put(&mut b.ob[c], g(bc, omega));
-            put(&mut b.shear[c], g(_mm256_add_epi32(k4, o), spring));
+            let (ac, bc) = (a3[c], b3[c]);
+            put(&mut b.d[c], _mm512_sub_pd(gather(ac, pos), gather(bc, pos)));
+            put(&mut b.va[c], gather(ac, vel));
+            put(&mut b.vb[c], gather(bc, vel));
+            put(&mut b.oa[c], gather(ac, omega));
+            put(&mut b.ob[c], gather(bc, omega));
+            put(&mut b.shear[c], gather(_mm256_add_epi32(k4, o), spring));
         }
-        put(&mut b.ra, g(ia, p.radius.as_ptr()));
-        put(&mut b.rb, g(ib, p.radius.as_ptr()));
-        put(&mut b.ma, g(ia, p.inertial_mass.as_ptr()));
-        put(&mut b.mb, g(ib, p.inertial_mass.as_ptr()));
+        put(&mut b.ra, gather(ia, p.radius.as_ptr()));
+        put(&mut b.rb, gather(ib, p.radius.as_ptr()));
+        put(&mut b.ma, gather(ia, p.inertial_mass.as_ptr()));
+        put(&mut b.mb, gather(ib, p.inertial_mass.as_ptr()));
         let st = _mm256_add_epi32(k4, _mm256_set1_epi32(3));
-        put(&mut b.st_prev, g(st, spring));
+        put(&mut b.st_prev, gather(st, spring));
     }
 }
 
@@ -544,25 +565,19 @@ unsafe fn sort_pairs_avx512(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut
     unsafe {
         let pos = p.pos.as_ptr().cast::<f64>();
         let radius = p.radius.as_ptr();
-        let g = |idx: __m256i, base: *const f64| _mm512_i32gather_pd::<8>(idx, base.cast());
-        let three = _mm256_set1_epi32(3);
         let lane = _mm_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7);
         for k0 in (0..full).step_by(GATHER) {
             let ia = _mm256_loadu_si256(ch.i.as_ptr().add(k0).cast());
             let ib = _mm256_loadu_si256(ch.j.as_ptr().add(k0).cast());
-            let (a3, b3) = (_mm256_mullo_epi32(ia, three), _mm256_mullo_epi32(ib, three));
+            let (a3, b3) = (component_indices(ia), component_indices(ib));
             // (x² + y²) + z², as `DVec3::length_squared`, so the lists are those of the scalar sort.
             let mut d2 = _mm512_setzero_pd();
             for c in 0..3 {
-                let o = _mm256_set1_epi32(c);
-                let d = _mm512_sub_pd(
-                    g(_mm256_add_epi32(a3, o), pos),
-                    g(_mm256_add_epi32(b3, o), pos),
-                );
+                let d = _mm512_sub_pd(gather(a3[c], pos), gather(b3[c], pos));
                 let dd = _mm512_mul_pd(d, d);
                 d2 = if c == 0 { dd } else { _mm512_add_pd(d2, dd) };
             }
-            let reach = _mm512_add_pd(g(ia, radius), g(ib, radius));
+            let reach = _mm512_add_pd(gather(ia, radius), gather(ib, radius));
             let near = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(d2, _mm512_mul_pd(reach, reach));
             let dec = _mm_loadl_epi64(decaying.as_ptr().add(k0).cast());
             let easy = if simple {

@@ -36,6 +36,64 @@ const _: () = assert!(
 #[cfg(target_arch = "x86_64")]
 const GATHER_MAX_PARTICLES: usize = (i32::MAX as usize) / 4;
 
+/// Which build of the pair stage's vector code runs: chosen per chunk from what the CPU has.
+/// All give the same bits (tested).
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Isa {
+    /// Plain Rust, vectorised as the target allows.
+    Portable,
+    /// AVX2: loads of two components at once, rearranged into lanes by shuffles.
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    /// AVX-512 (F, VL, BW, VBMI2): gathers and compressed stores.
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+impl Isa {
+    /// Every build, fastest first.
+    const ALL: [Isa; 1 + 2 * cfg!(target_arch = "x86_64") as usize] = [
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512,
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2,
+        Isa::Portable,
+    ];
+
+    /// Whether this CPU runs this build, for a world of `particles`.
+    fn runs(self, particles: usize) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::is_x86_feature_detected as has;
+            match self {
+                Isa::Portable => true,
+                Isa::Avx2 => has!("avx2"),
+                Isa::Avx512 => {
+                    particles <= GATHER_MAX_PARTICLES
+                        && has!("avx2")
+                        && has!("avx512f")
+                        && has!("avx512vl")
+                        && has!("avx512bw")
+                        && has!("avx512vbmi2")
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = particles;
+            true
+        }
+    }
+
+    /// The fastest build this CPU runs for a world of `particles`.
+    fn best(particles: usize) -> Isa {
+        Isa::ALL
+            .into_iter()
+            .find(|isa| isa.runs(particles))
+            .unwrap_or(Isa::Portable)
+    }
+}
+
 type L = [f64; LANES];
 
 /// Inputs and outputs of one block of pairs, one array per scalar (SI units).
@@ -399,6 +457,107 @@ unsafe fn stage_gather(b: &mut Block, ch: &Chunk, block: &[u16]) {
     }
 }
 
+/// Components x, y, z of the four `DVec3` at `v[idx]`, one register each (lane `l` from
+/// `idx[l]`): x and y of each element in one 16-byte load, then two unpacks.
+///
+/// # Safety
+/// The CPU must support AVX2; every index must lie inside the array at `v`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn columns4(v: *const DVec3, idx: [usize; 4]) -> [std::arch::x86_64::__m256d; 3] {
+    use std::arch::x86_64::*;
+    // SAFETY: the caller's contract; `DVec3` is three `f64` in order (`repr(C)`).
+    unsafe {
+        let e = |l: usize| v.add(idx[l]).cast::<f64>();
+        let halves =
+            |lo: __m128d, hi: __m128d| _mm256_insertf128_pd::<1>(_mm256_castpd128_pd256(lo), hi);
+        // [x0 y0 | x2 y2] and [x1 y1 | x3 y3].
+        let even = halves(_mm_loadu_pd(e(0)), _mm_loadu_pd(e(2)));
+        let odd = halves(_mm_loadu_pd(e(1)), _mm_loadu_pd(e(3)));
+        let z = |a: usize, b: usize| _mm_loadh_pd(_mm_load_sd(e(a).add(2)), e(b).add(2));
+        [
+            _mm256_unpacklo_pd(even, odd),
+            _mm256_unpackhi_pd(even, odd),
+            halves(z(0, 1), z(2, 3)),
+        ]
+    }
+}
+
+/// The four `f64` at `v[idx]` in one register.
+///
+/// # Safety
+/// The CPU must support AVX2; every index must lie inside the array at `v`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn scalars4(v: *const f64, idx: [usize; 4]) -> std::arch::x86_64::__m256d {
+    use std::arch::x86_64::*;
+    // SAFETY: the caller's contract.
+    unsafe {
+        let two = |a: usize, b: usize| _mm_loadh_pd(_mm_load_sd(v.add(idx[a])), v.add(idx[b]));
+        _mm256_insertf128_pd::<1>(_mm256_castpd128_pd256(two(0, 1)), two(2, 3))
+    }
+}
+
+/// [`stage_scalar`] for a full block with AVX2, four lanes at a time: each particle vector is
+/// read two components per load and rearranged by shuffles, each spring (32 bytes) in one
+/// load and a 4 × 4 transpose.
+///
+/// # Safety
+/// The CPU must support AVX2, `block` must hold [`LANES`] indices of pairs of `ch`, and the
+/// pairs' particles must be in `ch.p` (as every pair of the list is).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn stage_avx2(b: &mut Block, ch: &Chunk, block: &[u16]) {
+    use std::arch::x86_64::*;
+    let p = ch.p;
+    debug_assert_eq!(block.len(), LANES);
+    debug_assert!(block.iter().all(|&k| (k as usize) < ch.i.len()));
+    // SAFETY: the pair indices are below the chunk's length and its particle indices below the
+    // particle count (the caller's contract), so every load lies inside its array; `b`'s
+    // arrays hold LANES f64 each and `h + 4 <= LANES`.
+    unsafe {
+        for h in (0..LANES).step_by(4) {
+            let k: [usize; 4] = std::array::from_fn(|l| block[h + l] as usize);
+            let ia = k.map(|k| ch.i[k] as usize);
+            let ib = k.map(|k| ch.j[k] as usize);
+            let put = |dst: &mut L, v: __m256d| _mm256_storeu_pd(dst.as_mut_ptr().add(h), v);
+            let (xa, xb) = (columns4(p.pos.as_ptr(), ia), columns4(p.pos.as_ptr(), ib));
+            let (va, vb) = (columns4(p.vel.as_ptr(), ia), columns4(p.vel.as_ptr(), ib));
+            let (oa, ob) = (
+                columns4(p.omega.as_ptr(), ia),
+                columns4(p.omega.as_ptr(), ib),
+            );
+            for c in 0..3 {
+                put(&mut b.d[c], _mm256_sub_pd(xa[c], xb[c]));
+                put(&mut b.va[c], va[c]);
+                put(&mut b.vb[c], vb[c]);
+                put(&mut b.oa[c], oa[c]);
+                put(&mut b.ob[c], ob[c]);
+            }
+            put(&mut b.ra, scalars4(p.radius.as_ptr(), ia));
+            put(&mut b.rb, scalars4(p.radius.as_ptr(), ib));
+            put(&mut b.ma, scalars4(p.inertial_mass.as_ptr(), ia));
+            put(&mut b.mb, scalars4(p.inertial_mass.as_ptr(), ib));
+            // Springs [sx sy sz st], one row each: transpose to one register per scalar.
+            let row = |l: usize| _mm256_loadu_pd(ch.spring.as_ptr().add(k[l]).cast());
+            let (t0, t1) = (
+                _mm256_unpacklo_pd(row(0), row(1)),
+                _mm256_unpackhi_pd(row(0), row(1)),
+            );
+            let (t2, t3) = (
+                _mm256_unpacklo_pd(row(2), row(3)),
+                _mm256_unpackhi_pd(row(2), row(3)),
+            );
+            put(&mut b.shear[0], _mm256_permute2f128_pd::<0x20>(t0, t2));
+            put(&mut b.shear[1], _mm256_permute2f128_pd::<0x20>(t1, t3));
+            put(&mut b.shear[2], _mm256_permute2f128_pd::<0x31>(t0, t2));
+            put(&mut b.st_prev, _mm256_permute2f128_pd::<0x31>(t1, t3));
+        }
+    }
+}
+
 #[inline(always)]
 fn plain_pairs_body(
     ch: &mut Chunk,
@@ -451,7 +610,15 @@ fn plain_pairs_body(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn plain_pairs_avx2(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &mut PairTotals) {
-    plain_pairs_body(ch, idx, law, dt, t, stage_scalar)
+    plain_pairs_body(ch, idx, law, dt, t, |b, ch, block| {
+        if block.len() == LANES {
+            // SAFETY: this function runs only where the CPU has AVX2; the block is full and
+            // holds pairs of `ch`.
+            unsafe { stage_avx2(b, ch, block) }
+        } else {
+            stage_scalar(b, ch, block)
+        }
+    })
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -478,19 +645,29 @@ pub(super) fn plain_pairs(
     dt: f64,
     t: &mut PairTotals,
 ) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") && ch.p.len() <= GATHER_MAX_PARTICLES {
-            // SAFETY: the CPU supports AVX-512F (and so AVX2), and the gathers' indices fit,
-            // both checked just above.
-            return unsafe { plain_pairs_avx512(ch, idx, law, dt, t) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2, checked just above.
-            return unsafe { plain_pairs_avx2(ch, idx, law, dt, t) };
-        }
+    plain_pairs_with(Isa::best(ch.p.len()), ch, idx, law, dt, t)
+}
+
+/// [`plain_pairs`] with the build `isa`, which must be one this CPU runs for `ch.p`.
+fn plain_pairs_with(
+    isa: Isa,
+    ch: &mut Chunk,
+    idx: &[u16],
+    law: &ContactLaw,
+    dt: f64,
+    t: &mut PairTotals,
+) {
+    assert!(isa.runs(ch.p.len()), "{isa:?} does not run here");
+    match isa {
+        Isa::Portable => plain_pairs_body(ch, idx, law, dt, t, stage_scalar),
+        // SAFETY: the CPU supports AVX2, checked just above.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { plain_pairs_avx2(ch, idx, law, dt, t) },
+        // SAFETY: the CPU supports AVX-512F (and so AVX2), and the gathers' indices fit, both
+        // checked just above.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { plain_pairs_avx512(ch, idx, law, dt, t) },
     }
-    plain_pairs_body(ch, idx, law, dt, t, stage_scalar)
 }
 
 /// The pairs of one chunk sorted by what the force stage does with them: chunk indices, each
@@ -596,23 +773,109 @@ unsafe fn sort_pairs_avx512(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut
     sort_pairs_from(ch, simple, decaying, full, s);
 }
 
+/// Shuffle controls that pack the 16-bit lanes of an 8-lane vector picked by a mask (bit `l`
+/// for lane `l`) to the front, in order: what AVX-512's compressed store does, for AVX2.
+#[cfg(target_arch = "x86_64")]
+const COMPRESS_U16: [[u8; 16]; 256] = {
+    let mut t = [[0x80u8; 16]; 256];
+    let mut m = 0;
+    while m < 256 {
+        let (mut out, mut l) = (0, 0);
+        while l < 8 {
+            if (m >> l) & 1 == 1 {
+                t[m][2 * out] = 2 * l as u8;
+                t[m][2 * out + 1] = 2 * l as u8 + 1;
+                out += 1;
+            }
+            l += 1;
+        }
+        m += 1;
+    }
+    t
+};
+
+/// [`sort_pairs_from`] eight pairs at a time with AVX2: positions and radii loaded four lanes
+/// at a time ([`columns4`], [`scalars4`]), one comparison per four, and the indices packed
+/// into the three lists by a shuffle from [`COMPRESS_U16`].
+///
+/// # Safety
+/// The CPU must support AVX2; the pairs' particles must be in `ch.p`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sort_pairs_avx2(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut Sorted) {
+    use std::arch::x86_64::*;
+    let p = ch.p;
+    let n = ch.i.len();
+    let full = n - n % LANES;
+    debug_assert!(decaying.len() >= n && n <= PAIR_CHUNK);
+    // SAFETY: `k0 + LANES <= n` for the reads of `i`, `j` and `decaying`; the particle indices
+    // of the pair list are below the particle count, so every load lies in its array. Before
+    // the block at `k0` each list holds at most `k0` indices, so its 16-byte store ends at
+    // most at `k0 + LANES <= n <= PAIR_CHUNK`.
+    unsafe {
+        let lane = _mm_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7);
+        for k0 in (0..full).step_by(LANES) {
+            let mut near = 0u32;
+            for h in (0..LANES).step_by(4) {
+                let ia: [usize; 4] = std::array::from_fn(|l| ch.i[k0 + h + l] as usize);
+                let ib: [usize; 4] = std::array::from_fn(|l| ch.j[k0 + h + l] as usize);
+                let (xa, xb) = (columns4(p.pos.as_ptr(), ia), columns4(p.pos.as_ptr(), ib));
+                // (x² + y²) + z², as `DVec3::length_squared`, so the lists are those of the
+                // scalar sort.
+                let mut d2 = _mm256_setzero_pd();
+                for c in 0..3 {
+                    let d = _mm256_sub_pd(xa[c], xb[c]);
+                    let dd = _mm256_mul_pd(d, d);
+                    d2 = if c == 0 { dd } else { _mm256_add_pd(d2, dd) };
+                }
+                let reach = _mm256_add_pd(
+                    scalars4(p.radius.as_ptr(), ia),
+                    scalars4(p.radius.as_ptr(), ib),
+                );
+                let lt = _mm256_cmp_pd::<_CMP_LT_OQ>(d2, _mm256_mul_pd(reach, reach));
+                near |= (_mm256_movemask_pd(lt) as u32) << h;
+            }
+            let dec = _mm_loadl_epi64(decaying.as_ptr().add(k0).cast());
+            // A `bool` is 0 or 1: lanes equal to zero are not decaying.
+            let calm = _mm_movemask_epi8(_mm_cmpeq_epi8(dec, _mm_setzero_si128())) as u32 & 0xff;
+            let easy = if simple { calm } else { 0 };
+            let ks = _mm_add_epi16(_mm_set1_epi16(k0 as i16), lane);
+            for (list, mask) in [near & easy, near & !easy & 0xff, !near & 0xff]
+                .into_iter()
+                .enumerate()
+            {
+                let control = _mm_loadu_si128(COMPRESS_U16[mask as usize].as_ptr().cast());
+                let at = s.lists[list].as_mut_ptr().add(s.len[list]);
+                _mm_storeu_si128(at.cast(), _mm_shuffle_epi8(ks, control));
+                s.len[list] += mask.count_ones() as usize;
+            }
+        }
+    }
+    sort_pairs_from(ch, simple, decaying, full, s);
+}
+
 /// Sorts the pairs of a chunk into `s` (emptied first): overlapping ones for the lane kernel
 /// where `simple` (the model is plain Hertz–Mindlin) and the pair is not `decaying` (inside a
 /// reference overlap, by chunk index), other overlapping ones for the scalar law, and the rest.
 pub(super) fn sort_pairs(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut Sorted) {
+    sort_pairs_with(Isa::best(ch.p.len()), ch, simple, decaying, s)
+}
+
+/// [`sort_pairs`] with the build `isa`, which must be one this CPU runs for `ch.p`.
+fn sort_pairs_with(isa: Isa, ch: &Chunk, simple: bool, decaying: &[bool], s: &mut Sorted) {
+    assert!(isa.runs(ch.p.len()), "{isa:?} does not run here");
     s.len = [0; 3];
-    #[cfg(target_arch = "x86_64")]
-    if ch.p.len() <= GATHER_MAX_PARTICLES
-        && std::arch::is_x86_feature_detected!("avx512f")
-        && std::arch::is_x86_feature_detected!("avx512vl")
-        && std::arch::is_x86_feature_detected!("avx512bw")
-        && std::arch::is_x86_feature_detected!("avx512vbmi2")
-    {
+    match isa {
+        Isa::Portable => sort_pairs_from(ch, simple, decaying, 0, s),
+        // SAFETY: the CPU supports AVX2, checked just above; the chunk's pairs are pairs of
+        // its particle set.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { sort_pairs_avx2(ch, simple, decaying, s) },
         // SAFETY: the CPU has the features and the gathers' indices fit, checked just above;
         // the chunk's pairs are pairs of its particle set.
-        return unsafe { sort_pairs_avx512(ch, simple, decaying, s) };
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { sort_pairs_avx512(ch, simple, decaying, s) },
     }
-    sort_pairs_from(ch, simple, decaying, 0, s)
 }
 
 #[cfg(test)]
@@ -674,7 +937,7 @@ mod tests {
         let n = 3 * LANES + 5;
         let (p, i, j, h0) = pairs(n, 7);
         let idx: Vec<u16> = (0..n as u16).collect();
-        type Kernel = fn(&mut Chunk, &[u16], &ContactLaw, f64, &mut PairTotals);
+        type Kernel<'k> = &'k dyn Fn(&mut Chunk, &[u16], &ContactLaw, f64, &mut PairTotals);
         // Every pair of the set through `kernel`: springs, forces, torques, normal forces, totals.
         let run = |kernel: Kernel| {
             let (mut spring, mut force, mut torque, mut fnm) = (
@@ -699,12 +962,14 @@ mod tests {
             kernel(&mut ch, &idx, &law, 1e-7, &mut t);
             (spring, force, torque, fnm, t)
         };
-        let dispatched = run(plain_pairs);
-        // The portable build of the kernel gives the same bits as the dispatched one.
-        assert_eq!(
-            dispatched,
-            run(|ch, idx, law, dt, t| plain_pairs_body(ch, idx, law, dt, t, stage_scalar))
-        );
+        let dispatched = run(&plain_pairs);
+        // Every build this CPU runs gives the same bits as the dispatched one.
+        for isa in Isa::ALL.into_iter().filter(|isa| isa.runs(p.len())) {
+            let with = |ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt, t: &mut PairTotals| {
+                plain_pairs_with(isa, ch, idx, law, dt, t)
+            };
+            assert_eq!(dispatched, run(&with), "{isa:?}");
+        }
         let (hist, force, torque, fnm, t) = dispatched;
 
         let mut expect = PairTotals::default();
@@ -744,7 +1009,7 @@ mod tests {
     }
 
     #[test]
-    fn the_vector_sort_of_pairs_is_the_scalar_one() {
+    fn every_vector_sort_of_pairs_is_the_scalar_one() {
         // Pairs overlapping, touching nowhere, exactly at contact, and with a NaN position.
         let (mut p, i, j, mut spring) = pairs(3 * LANES + 5, 11);
         let n = i.len();
@@ -772,11 +1037,16 @@ mod tests {
                     normal_force: &mut [],
                 };
                 let (mut fast, mut slow) = (Sorted::default(), Sorted::default());
-                sort_pairs(&ch, simple, &decaying, &mut fast);
                 sort_pairs_from(&ch, simple, &decaying, 0, &mut slow);
+                // Every build this CPU runs, the dispatched one last.
+                for isa in Isa::ALL.into_iter().filter(|isa| isa.runs(p.len())) {
+                    sort_pairs_with(isa, &ch, simple, &decaying, &mut fast);
+                    assert_eq!(fast.plain(), slow.plain(), "{isa:?}");
+                    assert_eq!(fast.special(), slow.special(), "{isa:?}");
+                    assert_eq!(fast.apart(), slow.apart(), "{isa:?}");
+                }
+                sort_pairs(&ch, simple, &decaying, &mut fast);
                 assert_eq!(fast.plain(), slow.plain());
-                assert_eq!(fast.special(), slow.special());
-                assert_eq!(fast.apart(), slow.apart());
                 let all = fast.plain().len() + fast.special().len() + fast.apart().len();
                 assert_eq!(all, len, "every pair in one list");
                 // The lane kernel takes no pair where it does not apply, nor a decaying one.

@@ -51,6 +51,7 @@ impl PairTotals {
 /// The tangential spring of a pair contact: what every contact remembers (32 bytes, read and
 /// written by every pair every step; the rarer parts of [`ContactHistory`] live elsewhere).
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[repr(C)] // the vector loads of the pair stage read it as four `f64` in this order
 pub struct Spring {
     /// Tangential spring displacement, m.
     pub shear: DVec3,

@@ -558,6 +558,107 @@ unsafe fn stage_avx2(b: &mut Block, ch: &Chunk, block: &[u16]) {
     }
 }
 
+/// Stores the x, y, z registers `c` (lane `l` for `v[idx[l]]`) to the four `DVec3` at
+/// `v[idx]`: the inverse of [`columns4`].
+///
+/// # Safety
+/// The CPU must support AVX2; every index must lie inside the array at `v`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn put_columns4(v: *mut DVec3, idx: [usize; 4], c: [std::arch::x86_64::__m256d; 3]) {
+    use std::arch::x86_64::*;
+    // SAFETY: the caller's contract; `DVec3` is three `f64` in order (`repr(C)`).
+    unsafe {
+        let e = |l: usize| v.add(idx[l]).cast::<f64>();
+        // [x0 y0 | x2 y2] and [x1 y1 | x3 y3].
+        let (even, odd) = (
+            _mm256_unpacklo_pd(c[0], c[1]),
+            _mm256_unpackhi_pd(c[0], c[1]),
+        );
+        _mm_storeu_pd(e(0), _mm256_castpd256_pd128(even));
+        _mm_storeu_pd(e(2), _mm256_extractf128_pd::<1>(even));
+        _mm_storeu_pd(e(1), _mm256_castpd256_pd128(odd));
+        _mm_storeu_pd(e(3), _mm256_extractf128_pd::<1>(odd));
+        let (z01, z23) = (
+            _mm256_castpd256_pd128(c[2]),
+            _mm256_extractf128_pd::<1>(c[2]),
+        );
+        _mm_storel_pd(e(0).add(2), z01);
+        _mm_storeh_pd(e(1).add(2), z01);
+        _mm_storel_pd(e(2).add(2), z23);
+        _mm_storeh_pd(e(3).add(2), z23);
+    }
+}
+
+/// [`unstage_scalar`] with AVX2, four lanes at a time, for a full block whose pairs all
+/// overlap (any other block takes the scalar path).
+///
+/// # Safety
+/// The CPU must support AVX2 and `block` must hold indices of pairs of `ch`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn unstage_avx2(b: &Block, ch: &mut Chunk, block: &[u16]) {
+    use std::arch::x86_64::*;
+    if block.len() < LANES || !b.valid.iter().all(|&v| v) {
+        return unstage_scalar(b, ch, block);
+    }
+    debug_assert!(block.iter().all(|&k| (k as usize) < ch.i.len()));
+    // SAFETY: the pair indices are below the chunk's length (the caller's contract) and the
+    // chunk's arrays hold one entry per pair (two torques), so every store lies inside its
+    // array; `b`'s arrays hold LANES f64 each and `h + 4 <= LANES`.
+    unsafe {
+        for h in (0..LANES).step_by(4) {
+            let k: [usize; 4] = std::array::from_fn(|l| block[h + l] as usize);
+            let get = |v: &L| _mm256_loadu_pd(v.as_ptr().add(h));
+            let get3 = |v: &[L; 3]| [get(&v[0]), get(&v[1]), get(&v[2])];
+            put_columns4(ch.force.as_mut_ptr(), k, get3(&b.force));
+            put_columns4(ch.torque.as_mut_ptr(), k.map(|k| 2 * k), get3(&b.torque_a));
+            put_columns4(
+                ch.torque.as_mut_ptr(),
+                k.map(|k| 2 * k + 1),
+                get3(&b.torque_b),
+            );
+            // Springs [sx sy sz st], one row each: the 4 × 4 transpose of the lanes.
+            let [x, y, z] = get3(&b.shear);
+            let st = get(&b.st);
+            let (xy_even, xy_odd) = (_mm256_unpacklo_pd(x, y), _mm256_unpackhi_pd(x, y));
+            let (zs_even, zs_odd) = (_mm256_unpacklo_pd(z, st), _mm256_unpackhi_pd(z, st));
+            let spring = ch.spring.as_mut_ptr();
+            let row = |l: usize, r: __m256d| _mm256_storeu_pd(spring.add(k[l]).cast(), r);
+            row(0, _mm256_permute2f128_pd::<0x20>(xy_even, zs_even));
+            row(1, _mm256_permute2f128_pd::<0x20>(xy_odd, zs_odd));
+            row(2, _mm256_permute2f128_pd::<0x31>(xy_even, zs_even));
+            row(3, _mm256_permute2f128_pd::<0x31>(xy_odd, zs_odd));
+            for (l, &k) in k.iter().enumerate() {
+                ch.normal_force[k] = b.normal_force[h + l];
+            }
+        }
+    }
+}
+
+/// Writes the results of the lanes of `b` to pairs `block` of the chunk (the inverse of
+/// [`stage_scalar`]); a lane whose pair does not overlap clears the pair instead.
+#[inline(always)]
+fn unstage_scalar(b: &Block, ch: &mut Chunk, block: &[u16]) {
+    for (l, &k) in block.iter().enumerate() {
+        let k = k as usize;
+        if !b.valid[l] {
+            ch.clear(k);
+            continue;
+        }
+        let v3 = |v: &[L; 3]| DVec3::from_array(lane3(v, l));
+        ch.spring[k] = Spring {
+            shear: v3(&b.shear),
+            tangential_stiffness: b.st[l],
+        };
+        ch.force[k] = v3(&b.force);
+        ch.torque[2 * k] = v3(&b.torque_a);
+        ch.torque[2 * k + 1] = v3(&b.torque_b);
+        ch.normal_force[k] = b.normal_force[l];
+    }
+}
+
 #[inline(always)]
 fn plain_pairs_body(
     ch: &mut Chunk,
@@ -566,6 +667,7 @@ fn plain_pairs_body(
     dt: f64,
     t: &mut PairTotals,
     stage: impl Fn(&mut Block, &Chunk, &[u16]),
+    unstage: impl Fn(&Block, &mut Chunk, &[u16]),
 ) {
     let c = Constants {
         two_e_star: 2.0 * law.params.e_star,
@@ -579,23 +681,10 @@ fn plain_pairs_body(
     for block in idx.chunks(LANES) {
         stage(&mut b, ch, block);
         evaluate(&mut b, &c);
-        for (l, &k) in block.iter().enumerate() {
-            let k = k as usize;
-            if !b.valid[l] {
-                ch.clear(k);
-                continue;
-            }
-            let v3 = |v: &[L; 3]| DVec3::from_array(lane3(v, l));
-            ch.spring[k] = Spring {
-                shear: v3(&b.shear),
-                tangential_stiffness: b.st[l],
-            };
-            let f = v3(&b.force);
-            ch.force[k] = f;
-            ch.torque[2 * k] = v3(&b.torque_a);
-            ch.torque[2 * k + 1] = v3(&b.torque_b);
-            ch.normal_force[k] = b.normal_force[l];
-            if b.normal_force[l] > 0.0 || f != DVec3::ZERO {
+        unstage(&b, ch, block);
+        for l in 0..block.len() {
+            let touching = b.normal_force[l] > 0.0 || lane3(&b.force, l) != [0.0; 3];
+            if b.valid[l] && touching {
                 t.touching += 1;
                 t.elastic_j += b.elastic[l];
                 t.friction_j += b.friction[l];
@@ -610,29 +699,46 @@ fn plain_pairs_body(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn plain_pairs_avx2(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &mut PairTotals) {
-    plain_pairs_body(ch, idx, law, dt, t, |b, ch, block| {
-        if block.len() == LANES {
-            // SAFETY: this function runs only where the CPU has AVX2; the block is full and
-            // holds pairs of `ch`.
-            unsafe { stage_avx2(b, ch, block) }
-        } else {
-            stage_scalar(b, ch, block)
-        }
-    })
+    plain_pairs_body(
+        ch,
+        idx,
+        law,
+        dt,
+        t,
+        |b, ch, block| {
+            if block.len() == LANES {
+                // SAFETY: this function runs only where the CPU has AVX2; the block is full
+                // and holds pairs of `ch`.
+                unsafe { stage_avx2(b, ch, block) }
+            } else {
+                stage_scalar(b, ch, block)
+            }
+        },
+        // SAFETY: as above.
+        |b, ch, block| unsafe { unstage_avx2(b, ch, block) },
+    )
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2")]
 fn plain_pairs_avx512(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &mut PairTotals) {
-    plain_pairs_body(ch, idx, law, dt, t, |b, ch, block| {
-        if block.len() == LANES {
-            // SAFETY: this function runs only where the CPU has AVX-512F and the particles
-            // are at most GATHER_MAX_PARTICLES; the block is full and holds pairs of `ch`.
-            unsafe { stage_gather(b, ch, block) }
-        } else {
-            stage_scalar(b, ch, block)
-        }
-    })
+    plain_pairs_body(
+        ch,
+        idx,
+        law,
+        dt,
+        t,
+        |b, ch, block| {
+            if block.len() == LANES {
+                // SAFETY: this function runs only where the CPU has AVX-512F and the particles
+                // are at most GATHER_MAX_PARTICLES; the block is full and holds pairs of `ch`.
+                unsafe { stage_gather(b, ch, block) }
+            } else {
+                stage_scalar(b, ch, block)
+            }
+        },
+        unstage_scalar,
+    )
 }
 
 /// Evaluates the plain Hertz–Mindlin pairs `idx` (indices into the chunk, all overlapping,
@@ -659,7 +765,7 @@ fn plain_pairs_with(
 ) {
     assert!(isa.runs(ch.p.len()), "{isa:?} does not run here");
     match isa {
-        Isa::Portable => plain_pairs_body(ch, idx, law, dt, t, stage_scalar),
+        Isa::Portable => plain_pairs_body(ch, idx, law, dt, t, stage_scalar, unstage_scalar),
         // SAFETY: the CPU supports AVX2, checked just above.
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => unsafe { plain_pairs_avx2(ch, idx, law, dt, t) },
@@ -935,7 +1041,11 @@ mod tests {
             0.0,
         ));
         let n = 3 * LANES + 5;
-        let (p, i, j, h0) = pairs(n, 7);
+        let (mut p, i, j, h0) = pairs(n, 7);
+        // One pair of a full block apart (the kernel must clear it, and the vector
+        // write-back must give that block to the scalar one).
+        let gone = LANES + 3;
+        p.pos[j[gone] as usize] += DVec3::new(0.0, 0.0, 1.0);
         let idx: Vec<u16> = (0..n as u16).collect();
         type Kernel<'k> = &'k dyn Fn(&mut Chunk, &[u16], &ContactLaw, f64, &mut PairTotals);
         // Every pair of the set through `kernel`: springs, forces, torques, normal forces, totals.
@@ -974,7 +1084,10 @@ mod tests {
 
         let mut expect = PairTotals::default();
         let (mut sliding, mut stuck) = (0, 0);
-        for k in 0..n {
+        assert_eq!(hist[gone], Spring::default());
+        assert_eq!((force[gone], fnm[gone]), (DVec3::ZERO, 0.0));
+        assert_eq!([torque[2 * gone], torque[2 * gone + 1]], [DVec3::ZERO; 2]);
+        for k in (0..n).filter(|&k| k != gone) {
             let mut h = crate::dem::contact::assemble(&h0[k], None, None);
             let (f, ca, cb) = pair_force(&p, i[k] as usize, j[k] as usize, &law, &mut h, 1e-7, 0.0)
                 .expect("overlapping");

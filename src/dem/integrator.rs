@@ -2,24 +2,33 @@
 //! stage of `World::step`), Cundall's local damping and the critical time step.
 
 use crate::dem::materials::{ContactModel, Material, rayleigh_time_step};
+use crate::dem::parallel::for_each_affine;
 use crate::dem::particles::ParticleSet;
+use crate::dem::step::PARTICLE_CHUNK;
 use crate::math::DVec3;
 use rayon::prelude::*;
 
 /// First half of velocity Verlet: `v += a dt/2`, `ω += α dt/2`, `x += v dt`.
+///
+/// In chunks of [`PARTICLE_CHUNK`] particles, shared out over the threads as the gather's are.
 pub fn kick_drift(p: &mut ParticleSet, force: &[DVec3], torque: &[DVec3], dt: f64) {
     let h = 0.5 * dt;
-    p.pos
-        .par_iter_mut()
-        .zip(p.vel.par_iter_mut())
-        .zip(p.omega.par_iter_mut())
-        .zip(force.par_iter().zip(torque.par_iter()))
-        .zip(p.inertial_mass.par_iter().zip(p.inertia.par_iter()))
-        .for_each(|((((x, v), w), (f, t)), (m, i))| {
-            *v += *f * (h / m);
-            *w += *t * (h / i);
-            *x += *v * dt;
-        });
+    let c = PARTICLE_CHUNK;
+    let chunks: Vec<_> = p
+        .pos
+        .chunks_mut(c)
+        .zip(p.vel.chunks_mut(c))
+        .zip(p.omega.chunks_mut(c))
+        .zip(force.chunks(c).zip(torque.chunks(c)))
+        .zip(p.inertial_mass.chunks(c).zip(p.inertia.chunks(c)))
+        .collect();
+    for_each_affine(chunks, |_, ((((x, v), w), (f, t)), (m, i))| {
+        for k in 0..x.len() {
+            v[k] += f[k] * (h / m[k]);
+            w[k] += t[k] * (h / i[k]);
+            x[k] += v[k] * dt;
+        }
+    });
 }
 
 /// Cundall's non-viscous local damping: each component of `f` is reduced by

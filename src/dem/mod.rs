@@ -4,6 +4,7 @@
 pub mod contact;
 pub mod integrator;
 pub mod materials;
+pub mod parallel;
 pub mod particles;
 pub mod step;
 pub mod walls;

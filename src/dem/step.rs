@@ -4,6 +4,7 @@ use crate::dem::contact::law::{ContactHistory, ContactLaw};
 use crate::dem::contact::{ContactSet, PairTotals};
 use crate::dem::integrator::{kick_drift, local_damping};
 use crate::dem::materials::PairParameters;
+use crate::dem::parallel::for_each_affine;
 use crate::dem::particles::{ParticleHandle, ParticleSet};
 use crate::dem::walls::{Wall, WallCandidates, WallContact, WallContacts, wall_contact};
 use crate::math::{DVec3, Sym3};
@@ -485,18 +486,18 @@ impl World {
             alpha: self.solver.local_damping,
             dt,
         };
-        self.force
-            .par_chunks_mut(PARTICLE_CHUNK)
-            .zip(self.torque.par_chunks_mut(PARTICLE_CHUNK))
-            .zip(vel.par_chunks_mut(PARTICLE_CHUNK))
-            .zip(omega.par_chunks_mut(PARTICLE_CHUNK))
-            .zip(self.chunk_sums.par_iter_mut())
+        let chunks: Vec<_> = self
+            .force
+            .chunks_mut(PARTICLE_CHUNK)
+            .zip(self.torque.chunks_mut(PARTICLE_CHUNK))
+            .zip(vel.chunks_mut(PARTICLE_CHUNK))
+            .zip(omega.chunks_mut(PARTICLE_CHUNK))
+            .zip(self.chunk_sums.iter_mut())
             .zip(self.wall_contacts.buffers(n))
-            .enumerate()
-            .with_max_len(1)
-            .for_each(|(c, (((((f, t), v), om), s), (old, new)))| {
-                *s = ctx.gather_chunk(c, f, t, v, om, old, new);
-            });
+            .collect();
+        for_each_affine(chunks, |c, (((((f, t), v), om), s), (old, new))| {
+            *s = ctx.gather_chunk(c, f, t, v, om, old, new);
+        });
         self.particles.vel = vel;
         self.particles.omega = omega;
         self.wall_contacts.swap();

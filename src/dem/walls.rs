@@ -352,11 +352,11 @@ impl WallContacts {
     }
 
     /// The old list and an empty new one of each chunk of `n` particles, in chunk order, for a
-    /// stage that rewrites them all in parallel; call [`WallContacts::swap`] after it.
+    /// stage that rewrites them all (in parallel: each chunk's pair is its own); call [`WallContacts::swap`] after it.
     pub fn buffers(
         &mut self,
         n: usize,
-    ) -> impl IndexedParallelIterator<Item = (&[WallContact], &mut Vec<WallContact>)> {
+    ) -> impl Iterator<Item = (&[WallContact], &mut Vec<WallContact>)> {
         let chunks = n.div_ceil(self.chunk);
         if self.lists.len() != chunks {
             // The particle count changed without a renumbering: drop contacts past the end.
@@ -369,13 +369,11 @@ impl WallContacts {
             self.renumber(&keep, n);
         }
         self.spare.resize_with(chunks, Vec::new);
+        self.spare.iter_mut().for_each(Vec::clear);
         self.lists
-            .par_iter()
+            .iter()
             .map(Vec::as_slice)
-            .zip(self.spare.par_iter_mut().map(|s| {
-                s.clear();
-                s
-            }))
+            .zip(self.spare.iter_mut())
     }
 
     /// Makes the lists written through [`WallContacts::buffers`] current.

@@ -8,7 +8,9 @@ pub mod law;
 
 use crate::dem::materials::ContactModel;
 use crate::dem::materials::PairParameters;
+use crate::dem::parallel::for_each_affine;
 use crate::dem::particles::{ParticleHandle, ParticleSet};
+use crate::dem::step::PARTICLE_CHUNK;
 use crate::math::DVec3;
 use lanes::Chunk;
 use law::{ContactForce, ContactHistory, ContactKinematics, ContactLaw};
@@ -178,9 +180,22 @@ impl ContactSet {
             return true;
         }
         let lim = self.displacement_limit().powi(2);
-        pos.par_iter()
-            .zip(self.reference_pos.par_iter())
-            .any(|(a, b)| (*a - *b).length_squared() > lim)
+        // In the chunks of the integration, on the threads that just moved them.
+        let moved = std::sync::atomic::AtomicBool::new(false);
+        let chunks: Vec<_> = pos
+            .chunks(PARTICLE_CHUNK)
+            .zip(self.reference_pos.chunks(PARTICLE_CHUNK))
+            .collect();
+        for_each_affine(chunks, |_, (now, then)| {
+            if now
+                .iter()
+                .zip(then)
+                .any(|(a, b)| (*a - *b).length_squared() > lim)
+            {
+                moved.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        });
+        moved.into_inner()
     }
 
     /// How far a particle may move from its position at the last rebuild before the list must
@@ -389,39 +404,43 @@ impl ContactSet {
             refs.push(head);
             rest = tail;
         }
-        let mut rolling: Vec<&mut [DVec3]> = if with_rolling {
+        let rolling: Vec<&mut [DVec3]> = if with_rolling {
             self.rolling.chunks_mut(PAIR_CHUNK).collect()
         } else {
             (0..self.totals.len()).map(|_| Default::default()).collect()
         };
         let (pi, pj) = (&self.i, &self.j);
-        self.spring
-            .par_chunks_mut(PAIR_CHUNK)
-            .zip(self.force.par_chunks_mut(PAIR_CHUNK))
-            .zip(self.torque.par_chunks_mut(2 * PAIR_CHUNK))
-            .zip(self.normal_force.par_chunks_mut(PAIR_CHUNK))
-            .zip(self.totals.par_iter_mut())
-            .zip(refs.par_iter_mut())
-            .zip(rolling.par_iter_mut())
-            .enumerate()
-            .for_each(
-                |(c, ((((((spring, force), torque), fnm), tot), refs), rolling))| {
-                    let base = c * PAIR_CHUNK;
-                    let mut ch = Chunk {
-                        p,
-                        base,
-                        i: &pi[base..base + spring.len()],
-                        j: &pj[base..base + spring.len()],
-                        spring,
-                        rolling,
-                        references: refs,
-                        force,
-                        torque,
-                        normal_force: fnm,
-                    };
-                    *tot = force_chunk(&mut ch, &law, dt, reference_force_cap);
-                },
-            );
+        // Pairs are in the order of their first particle, so the threads' shares of the pair
+        // chunks follow their shares of the particles in the other stages.
+        let chunks: Vec<_> = self
+            .spring
+            .chunks_mut(PAIR_CHUNK)
+            .zip(self.force.chunks_mut(PAIR_CHUNK))
+            .zip(self.torque.chunks_mut(2 * PAIR_CHUNK))
+            .zip(self.normal_force.chunks_mut(PAIR_CHUNK))
+            .zip(self.totals.iter_mut())
+            .zip(refs)
+            .zip(rolling)
+            .collect();
+        for_each_affine(
+            chunks,
+            |c, ((((((spring, force), torque), fnm), tot), refs), rolling)| {
+                let base = c * PAIR_CHUNK;
+                let mut ch = Chunk {
+                    p,
+                    base,
+                    i: &pi[base..base + spring.len()],
+                    j: &pj[base..base + spring.len()],
+                    spring,
+                    rolling,
+                    references: refs,
+                    force,
+                    torque,
+                    normal_force: fnm,
+                };
+                *tot = force_chunk(&mut ch, &law, dt, reference_force_cap);
+            },
+        );
         let mut sum = PairTotals::default();
         self.totals.iter().for_each(|t| sum.add(t));
         sum

@@ -1,0 +1,147 @@
+//! How the stages of a step share their chunks out over the threads.
+//!
+//! Rayon's work stealing hands the chunks of a stage to whichever thread is free, so from one
+//! stage to the next a chunk changes thread about every other time, and its data (written by
+//! the other core in the stage before) must move between the cores' caches. On a machine
+//! whose two cores share no cache (a virtual machine's two vCPUs on different core complexes:
+//! a cache line took 440 ns there and back), that made every stage of a 2-thread step about
+//! 1.4 times slower. [`for_each_affine`] gives each thread the same share of the chunks in
+//! every stage, and lets a thread that is done take what is left of the others' shares.
+//! Which thread runs a chunk never changes a result: each chunk's output is its own, and the
+//! callers combine them in chunk order.
+
+use std::cell::UnsafeCell;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Items that threads claim one at a time, each exactly once.
+struct Claims<T> {
+    items: Vec<UnsafeCell<Option<T>>>,
+    /// Per share: the next index to take from its front (low 32 bits) and one past the last
+    /// left at its back (high 32 bits).
+    shares: Vec<AtomicU64>,
+}
+
+// SAFETY: an item is only reached through `take`, which hands each index out once (the claim
+// is a compare-and-swap on its share's cursors), so no two threads ever touch the same item.
+unsafe impl<T: Send> Sync for Claims<T> {}
+
+impl<T> Claims<T> {
+    fn new(items: Vec<T>, shares: usize) -> Self {
+        let n = items.len();
+        let shares = (0..shares)
+            .map(|s| {
+                let (front, back) = (s * n / shares, (s + 1) * n / shares);
+                AtomicU64::new(front as u64 | ((back as u64) << 32))
+            })
+            .collect();
+        Claims {
+            items: items
+                .into_iter()
+                .map(|t| UnsafeCell::new(Some(t)))
+                .collect(),
+            shares,
+        }
+    }
+
+    /// Claims the first (`from_front`) or last item left in share `s`.
+    fn take(&self, s: usize, from_front: bool) -> Option<(usize, T)> {
+        let cursor = &self.shares[s];
+        let mut now = cursor.load(Ordering::Acquire);
+        loop {
+            let (front, back) = (now & 0xffff_ffff, now >> 32);
+            if front >= back {
+                return None;
+            }
+            let (k, next) = if from_front {
+                (front, (front + 1) | (back << 32))
+            } else {
+                (back - 1, front | ((back - 1) << 32))
+            };
+            match cursor.compare_exchange_weak(now, next, Ordering::AcqRel, Ordering::Acquire) {
+                Ok(_) => {
+                    let k = k as usize;
+                    // SAFETY: index `k` left the share's range in the exchange above, so no
+                    // other claim can return it (see the `Sync` impl).
+                    let item = unsafe { (*self.items[k].get()).take() };
+                    return item.map(|t| (k, t));
+                }
+                Err(seen) => now = seen,
+            }
+        }
+    }
+}
+
+/// Runs `f(k, item)` for every item `k` on the current rayon pool: with `T` threads, thread
+/// `t` takes the items of the `t`-th of `T` equal contiguous shares first, from the front,
+/// then what is left of the other shares, from their backs. Calls with the same number of
+/// items so give each thread the same items unless one of them falls behind. Returns once
+/// every item is done; `f` must not depend on the thread it runs on.
+pub fn for_each_affine<T: Send>(items: Vec<T>, f: impl Fn(usize, T) + Sync) {
+    let threads = rayon::current_num_threads();
+    if threads == 1 || items.len() < 2 {
+        items.into_iter().enumerate().for_each(|(k, t)| f(k, t));
+        return;
+    }
+    let claims = Claims::new(items, threads);
+    let work = || {
+        let me = rayon::current_thread_index().unwrap_or(0) % threads;
+        while let Some((k, t)) = claims.take(me, true) {
+            f(k, t);
+        }
+        for other in (1..threads).map(|d| (me + d) % threads) {
+            while let Some((k, t)) = claims.take(other, false) {
+                f(k, t);
+            }
+        }
+    };
+    rayon::scope(|s| {
+        for _ in 1..threads {
+            s.spawn(|_| work());
+        }
+        work();
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Mutex;
+
+    #[test]
+    fn every_item_runs_once_whatever_the_threads() {
+        for threads in [1, 2, 3, 5] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            for n in [0, 1, 2, 7, 64, 1000] {
+                let seen = Mutex::new(vec![0u32; n]);
+                let items: Vec<usize> = (0..n).map(|k| 10 * k).collect();
+                pool.install(|| {
+                    for_each_affine(items, |k, t| {
+                        assert_eq!(t, 10 * k, "item {k} reaches f with its own index");
+                        seen.lock().expect("no panic")[k] += 1;
+                    })
+                });
+                assert!(
+                    seen.into_inner().expect("no panic").iter().all(|&c| c == 1),
+                    "{threads} threads, {n} items"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn shares_are_contiguous_and_emptied_from_both_ends() {
+        let c = Claims::new((0..10).collect::<Vec<u32>>(), 3);
+        // Shares 0..3, 3..6, 6..10.
+        assert_eq!(c.take(1, true), Some((3, 3)));
+        assert_eq!(c.take(1, false), Some((5, 5)));
+        assert_eq!(c.take(1, true), Some((4, 4)));
+        assert_eq!(c.take(1, false), None);
+        assert_eq!(c.take(2, false), Some((9, 9)));
+        assert_eq!(c.take(2, true), Some((6, 6)));
+        let rest: Vec<_> = std::iter::from_fn(|| c.take(0, true)).collect();
+        assert_eq!(rest, vec![(0, 0), (1, 1), (2, 2)]);
+    }
+}

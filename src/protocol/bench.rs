@@ -49,14 +49,30 @@ pub struct BenchResult {
     pub stage_seconds: [f64; 4],
 }
 
-/// Builds the benchmark world from `x,y,z,radius` rows (tiled `tiles × tiles` times in x–y).
+/// Builds the benchmark world from `x,y,z,radius` rows, tiled `tiles × tiles` times in x–y
+/// inside one box with walls on its outside.
+///
+/// Neighbouring tiles are mirror images (tile `(tx, ty)` is the bed reflected in x where `tx`
+/// is odd and in y where `ty` is odd), so across every inner seam a grain that leaned on a wall
+/// of the bed meets its own image at the same height: the seams hold the bed as its walls did,
+/// and the grains, their contacts and the contacts per grain stay those of the bed. Copies
+/// side by side without reflection meet at seams where nothing fits, and the beds relax into
+/// them (3.5 contacts per grain instead of 4.5, and most of the Verlet rebuilds).
 pub fn bench_world(rows: &[[f64; 4]], tiles: usize) -> World {
     let mut p = ParticleSet::default();
+    let side = |t: usize, u: f64| {
+        let base = t as f64 * BOX_SIDE_M;
+        if t % 2 == 1 {
+            base + (BOX_SIDE_M - u)
+        } else {
+            base + u
+        }
+    };
     for tx in 0..tiles {
         for ty in 0..tiles {
-            let off = DVec3::new(tx as f64 * BOX_SIDE_M, ty as f64 * BOX_SIDE_M, 0.0);
             for r in rows {
-                p.push(DVec3::new(r[0], r[1], r[2]) + off, r[3], PEER_DENSITY_KG_M3);
+                let x = DVec3::new(side(tx, r[0]), side(ty, r[1]), r[2]);
+                p.push(x, r[3], PEER_DENSITY_KG_M3);
             }
         }
     }
@@ -224,4 +240,43 @@ fn run_bench_here(
         stage_seconds: [t.integrate, t.neighbours, t.pair_forces, t.walls_gather]
             .map(|d| d.as_secs_f64()),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::packing::parse_packing_text;
+
+    #[test]
+    fn mirrored_tiles_keep_every_contact_of_the_bed_and_hold_at_the_seams() {
+        let rows = parse_packing_text(PEER_PACKING_CSV);
+        let one = bench_world(&rows, 1);
+        let four = bench_world(&rows, 2);
+        assert_eq!(four.particles.len(), 4 * one.particles.len());
+        let l = 2.0 * BOX_SIDE_M;
+        assert!(
+            four.particles.pos.iter().all(|x| {
+                (0.0..=l).contains(&x.x) && (0.0..=l).contains(&x.y) && x.z < PLATEN_Z_M
+            })
+        );
+        // Walls in the order x0, x1, y0, y1, bottom, top.
+        let (w1, w4) = (one.last.wall_contacts, four.last.wall_contacts);
+        // Each copy keeps the bed's contacts, and each grain that leaned on an inner wall
+        // (x1 of the copies at even x, y1 of those at even y) now touches its image.
+        let seam = 2 * (w1[1] + w1[3]);
+        assert!(
+            w1[1] > 50 && w1[3] > 50,
+            "the bed leans on its walls: {w1:?}"
+        );
+        assert!(
+            four.last.pairs.touching >= 4 * one.last.pairs.touching + seam,
+            "{} pairs in four copies, {} in one, {seam} across the seams",
+            four.last.pairs.touching,
+            one.last.pairs.touching
+        );
+        // The outer walls see the faces of the bed they saw before: x0 on both sides in x.
+        assert_eq!([w4[0], w4[1]], [2 * w1[0]; 2]);
+        assert_eq!([w4[2], w4[3]], [2 * w1[2]; 2]);
+        assert_eq!([w4[4], w4[5]], [4 * w1[4], 4 * w1[5]]);
+    }
 }

@@ -352,7 +352,8 @@ impl WallContacts {
     }
 
     /// The old list and an empty new one of each chunk of `n` particles, in chunk order, for a
-    /// stage that rewrites them all (in parallel: each chunk's pair is its own); call [`WallContacts::swap`] after it.
+    /// stage that rewrites them all (in parallel: each chunk's pair is its own); call
+    /// [`WallContacts::swap`] after it.
     pub fn buffers(
         &mut self,
         n: usize,

@@ -5,13 +5,14 @@
 //! [`ContactLaw::force`] after [`super::pair_geometry`]-style kinematics, so its results are
 //! bit-identical to the scalar law (tested). Written as loops over lanes without branches
 //! (both sides of every choice are computed and one is selected), the compiler turns it into
-//! SIMD code; on x86-64 a copy compiled for AVX2 is chosen at run time, or one for AVX-512
-//! that also loads its inputs with gathers. Neither Rust nor LLVM fuses or reorders
-//! floating-point operations without being asked, so every build and every CPU gives the same
-//! bits.
+//! SIMD code. On x86-64 one of three builds is chosen at run time ([`Isa`]): an AVX-512 one
+//! that loads its inputs with gathers, an AVX2 one that loads and stores them two components
+//! at a time and rearranges them by shuffles, or the portable one. Neither Rust nor LLVM fuses
+//! or reorders floating-point operations without being asked, so every build and every CPU
+//! gives the same bits.
 //!
 //! Also here: the sort of a chunk's pairs into those the kernel takes, those the scalar law
-//! takes and those apart, with an AVX-512 version of it.
+//! takes and those apart, with AVX2 and AVX-512 versions of it.
 
 use super::effective_radius_and_mass;
 use super::law::ContactLaw;
@@ -28,7 +29,8 @@ const GATHER: usize = 8;
 #[cfg(target_arch = "x86_64")]
 const _: () = assert!(
     LANES == GATHER,
-    "stage_gather fills a block with one gather per scalar"
+    "stage_gather fills a block with one gather per scalar, the AVX2 code takes a block as two \
+     halves of four and packs the indices of eight pairs with one shuffle"
 );
 
 /// The gathers index `f64` arrays with 32-bit `3 × particle + component`: worlds of more

@@ -594,15 +594,16 @@ unsafe fn put_columns4(v: *mut DVec3, idx: [usize; 4], c: [std::arch::x86_64::__
 }
 
 /// [`unstage_scalar`] with AVX2, four lanes at a time, for a full block whose pairs all
-/// overlap (any other block takes the scalar path).
+/// overlap (a block with a pair apart takes the scalar path).
 ///
 /// # Safety
-/// The CPU must support AVX2 and `block` must hold indices of pairs of `ch`.
+/// The CPU must support AVX2 and `block` must hold [`LANES`] indices of pairs of `ch`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn unstage_avx2(b: &Block, ch: &mut Chunk, block: &[u16]) {
     use std::arch::x86_64::*;
-    if block.len() < LANES || !b.valid.iter().all(|&v| v) {
+    debug_assert_eq!(block.len(), LANES);
+    if !b.valid.iter().all(|&v| v) {
         return unstage_scalar(b, ch, block);
     }
     debug_assert!(block.iter().all(|&k| (k as usize) < ch.i.len()));
@@ -668,8 +669,8 @@ fn plain_pairs_body(
     law: &ContactLaw,
     dt: f64,
     t: &mut PairTotals,
-    stage: impl Fn(&mut Block, &Chunk, &[u16]),
-    unstage: impl Fn(&Block, &mut Chunk, &[u16]),
+    stage_full: impl Fn(&mut Block, &Chunk, &[u16]),
+    unstage_full: impl Fn(&Block, &mut Chunk, &[u16]),
 ) {
     let c = Constants {
         two_e_star: 2.0 * law.params.e_star,
@@ -681,9 +682,19 @@ fn plain_pairs_body(
     };
     let mut b = Block::default();
     for block in idx.chunks(LANES) {
-        stage(&mut b, ch, block);
+        // A last partial block takes the scalar copies.
+        let full = block.len() == LANES;
+        if full {
+            stage_full(&mut b, ch, block);
+        } else {
+            stage_scalar(&mut b, ch, block);
+        }
         evaluate(&mut b, &c);
-        unstage(&b, ch, block);
+        if full {
+            unstage_full(&b, ch, block);
+        } else {
+            unstage_scalar(&b, ch, block);
+        }
         for l in 0..block.len() {
             let touching = b.normal_force[l] > 0.0 || lane3(&b.force, l) != [0.0; 3];
             if b.valid[l] && touching {
@@ -701,46 +712,21 @@ fn plain_pairs_body(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn plain_pairs_avx2(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &mut PairTotals) {
-    plain_pairs_body(
-        ch,
-        idx,
-        law,
-        dt,
-        t,
-        |b, ch, block| {
-            if block.len() == LANES {
-                // SAFETY: this function runs only where the CPU has AVX2; the block is full
-                // and holds pairs of `ch`.
-                unsafe { stage_avx2(b, ch, block) }
-            } else {
-                stage_scalar(b, ch, block)
-            }
-        },
-        // SAFETY: as above.
-        |b, ch, block| unsafe { unstage_avx2(b, ch, block) },
-    )
+    // SAFETY: this function runs only where the CPU has AVX2; the body passes full blocks of
+    // pairs of `ch`.
+    let stage = |b: &mut Block, ch: &Chunk, block: &[u16]| unsafe { stage_avx2(b, ch, block) };
+    // SAFETY: as above.
+    let unstage = |b: &Block, ch: &mut Chunk, block: &[u16]| unsafe { unstage_avx2(b, ch, block) };
+    plain_pairs_body(ch, idx, law, dt, t, stage, unstage)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2")]
 fn plain_pairs_avx512(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &mut PairTotals) {
-    plain_pairs_body(
-        ch,
-        idx,
-        law,
-        dt,
-        t,
-        |b, ch, block| {
-            if block.len() == LANES {
-                // SAFETY: this function runs only where the CPU has AVX-512F and the particles
-                // are at most GATHER_MAX_PARTICLES; the block is full and holds pairs of `ch`.
-                unsafe { stage_gather(b, ch, block) }
-            } else {
-                stage_scalar(b, ch, block)
-            }
-        },
-        unstage_scalar,
-    )
+    // SAFETY: this function runs only where the CPU has AVX-512F and the particles are at most
+    // GATHER_MAX_PARTICLES; the body passes full blocks of pairs of `ch`.
+    let stage = |b: &mut Block, ch: &Chunk, block: &[u16]| unsafe { stage_gather(b, ch, block) };
+    plain_pairs_body(ch, idx, law, dt, t, stage, unstage_scalar)
 }
 
 /// Evaluates the plain Hertz–Mindlin pairs `idx` (indices into the chunk, all overlapping,

@@ -502,6 +502,30 @@ unsafe fn scalars4(v: *const f64, idx: [usize; 4]) -> std::arch::x86_64::__m256d
     }
 }
 
+/// The transpose of a 4 × 4 matrix of `f64` held as four rows (its own inverse): lanes of
+/// records to records of lanes and back.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn transpose4(r: [std::arch::x86_64::__m256d; 4]) -> [std::arch::x86_64::__m256d; 4] {
+    use std::arch::x86_64::*;
+    // [r0₀ r1₀ | r0₂ r1₂], [r0₁ r1₁ | r0₃ r1₃], and the same of rows 2 and 3.
+    let (lo01, hi01) = (
+        _mm256_unpacklo_pd(r[0], r[1]),
+        _mm256_unpackhi_pd(r[0], r[1]),
+    );
+    let (lo23, hi23) = (
+        _mm256_unpacklo_pd(r[2], r[3]),
+        _mm256_unpackhi_pd(r[2], r[3]),
+    );
+    [
+        _mm256_permute2f128_pd::<0x20>(lo01, lo23),
+        _mm256_permute2f128_pd::<0x20>(hi01, hi23),
+        _mm256_permute2f128_pd::<0x31>(lo01, lo23),
+        _mm256_permute2f128_pd::<0x31>(hi01, hi23),
+    ]
+}
+
 /// [`stage_scalar`] for a full block with AVX2, four lanes at a time: each particle vector is
 /// read two components per load and rearranged by shuffles, each spring (32 bytes) in one
 /// load and a 4 × 4 transpose.
@@ -542,20 +566,13 @@ unsafe fn stage_avx2(b: &mut Block, ch: &Chunk, block: &[u16]) {
             put(&mut b.rb, scalars4(p.radius.as_ptr(), ib));
             put(&mut b.ma, scalars4(p.inertial_mass.as_ptr(), ia));
             put(&mut b.mb, scalars4(p.inertial_mass.as_ptr(), ib));
-            // Springs [sx sy sz st], one row each: transpose to one register per scalar.
-            let row = |l: usize| _mm256_loadu_pd(ch.spring.as_ptr().add(k[l]).cast());
-            let (t0, t1) = (
-                _mm256_unpacklo_pd(row(0), row(1)),
-                _mm256_unpackhi_pd(row(0), row(1)),
-            );
-            let (t2, t3) = (
-                _mm256_unpacklo_pd(row(2), row(3)),
-                _mm256_unpackhi_pd(row(2), row(3)),
-            );
-            put(&mut b.shear[0], _mm256_permute2f128_pd::<0x20>(t0, t2));
-            put(&mut b.shear[1], _mm256_permute2f128_pd::<0x20>(t1, t3));
-            put(&mut b.shear[2], _mm256_permute2f128_pd::<0x31>(t0, t2));
-            put(&mut b.st_prev, _mm256_permute2f128_pd::<0x31>(t1, t3));
+            // Springs [sx sy sz st], one row each: transposed to one register per scalar.
+            let rows = k.map(|k| _mm256_loadu_pd(ch.spring.as_ptr().add(k).cast()));
+            let [x, y, z, st] = transpose4(rows);
+            put(&mut b.shear[0], x);
+            put(&mut b.shear[1], y);
+            put(&mut b.shear[2], z);
+            put(&mut b.st_prev, st);
         }
     }
 }
@@ -622,17 +639,12 @@ unsafe fn unstage_avx2(b: &Block, ch: &mut Chunk, block: &[u16]) {
                 k.map(|k| 2 * k + 1),
                 get3(&b.torque_b),
             );
-            // Springs [sx sy sz st], one row each: the 4 × 4 transpose of the lanes.
+            // Springs [sx sy sz st], one row each: the transpose of the lanes.
             let [x, y, z] = get3(&b.shear);
-            let st = get(&b.st);
-            let (xy_even, xy_odd) = (_mm256_unpacklo_pd(x, y), _mm256_unpackhi_pd(x, y));
-            let (zs_even, zs_odd) = (_mm256_unpacklo_pd(z, st), _mm256_unpackhi_pd(z, st));
-            let spring = ch.spring.as_mut_ptr();
-            let row = |l: usize, r: __m256d| _mm256_storeu_pd(spring.add(k[l]).cast(), r);
-            row(0, _mm256_permute2f128_pd::<0x20>(xy_even, zs_even));
-            row(1, _mm256_permute2f128_pd::<0x20>(xy_odd, zs_odd));
-            row(2, _mm256_permute2f128_pd::<0x31>(xy_even, zs_even));
-            row(3, _mm256_permute2f128_pd::<0x31>(xy_odd, zs_odd));
+            let rows = transpose4([x, y, z, get(&b.st)]);
+            for (&k, row) in k.iter().zip(rows) {
+                _mm256_storeu_pd(ch.spring.as_mut_ptr().add(k).cast(), row);
+            }
             for (l, &k) in k.iter().enumerate() {
                 ch.normal_force[k] = b.normal_force[h + l];
             }

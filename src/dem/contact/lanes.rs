@@ -3,9 +3,9 @@
 //!
 //! It performs the same floating-point operations, in the same order, as
 //! [`ContactLaw::force`] after [`super::pair_geometry`]-style kinematics, so its results are
-//! bit-identical to the scalar law (tested). Written as loops over lanes without branches
-//! (both sides of every choice are computed and one is selected), the compiler turns it into
-//! SIMD code. On x86-64 one of three builds is chosen at run time ([`Isa`]): an AVX-512 one
+//! bit-identical to the scalar law (tested). Written as a loop over lanes without branches
+//! (both sides of every choice are computed and one is selected), two lanes a turn, the
+//! compiler turns it into SIMD code. On x86-64 one of three builds is chosen at run time ([`Isa`]): an AVX-512 one
 //! that loads its inputs with gathers, an AVX2 one that loads and stores them two components
 //! at a time and rearranges them by shuffles, or the portable one. Neither Rust nor LLVM fuses
 //! or reorders floating-point operations without being asked, so every build and every CPU
@@ -139,13 +139,112 @@ struct Constants {
     dt: f64,
 }
 
+/// Half the lanes of a block, as many as there are [`W`] in a turn of [`evaluate`]'s loop.
+const HALF: usize = LANES / 2;
+
+/// One scalar of the law on two lanes, `l` and `l + HALF`: every operation applies one IEEE
+/// operation to each. [`evaluate`] runs the law on `W` over `HALF` turns, which the compiler
+/// vectorises four lanes wide on AVX2 with the two lanes' instructions side by side. A loop
+/// over single lanes became a loop over the two halves of a block, one after the other: two
+/// chains of roots and divisions each waiting on its own previous step, run in turn.
+#[derive(Clone, Copy)]
+struct W([f64; 2]);
+
+type W3 = [W; 3];
+
+/// A condition on the two lanes of a [`W`].
+#[derive(Clone, Copy)]
+struct Mask([bool; 2]);
+
+impl W {
+    #[inline(always)]
+    fn splat(x: f64) -> W {
+        W([x; 2])
+    }
+    #[inline(always)]
+    fn map(self, f: impl Fn(f64) -> f64) -> W {
+        W([f(self.0[0]), f(self.0[1])])
+    }
+    #[inline(always)]
+    fn zip(self, o: W, f: impl Fn(f64, f64) -> f64) -> W {
+        W([f(self.0[0], o.0[0]), f(self.0[1], o.0[1])])
+    }
+    #[inline(always)]
+    fn sqrt(self) -> W {
+        self.map(f64::sqrt)
+    }
+    #[inline(always)]
+    fn max0(self) -> W {
+        self.map(|x| x.max(0.0))
+    }
+    #[inline(always)]
+    fn gt(self, o: W) -> Mask {
+        Mask([self.0[0] > o.0[0], self.0[1] > o.0[1]])
+    }
+    /// Lanes `l` and `l + HALF` of `v`.
+    #[inline(always)]
+    fn get(v: &L, l: usize) -> W {
+        W([v[l], v[l + HALF]])
+    }
+    #[inline(always)]
+    fn put(self, v: &mut L, l: usize) {
+        (v[l], v[l + HALF]) = (self.0[0], self.0[1]);
+    }
+}
+
+impl Mask {
+    /// `a` where the condition holds, else `b`.
+    #[inline(always)]
+    fn pick(self, a: W, b: W) -> W {
+        W([
+            if self.0[0] { a.0[0] } else { b.0[0] },
+            if self.0[1] { a.0[1] } else { b.0[1] },
+        ])
+    }
+    #[inline(always)]
+    fn pick3(self, a: W3, b: W3) -> W3 {
+        [0, 1, 2].map(|c| self.pick(a[c], b[c]))
+    }
+}
+
+macro_rules! lane_op {
+    ($tr:ident, $f:ident, $op:tt) => {
+        impl std::ops::$tr for W {
+            type Output = W;
+            #[inline(always)]
+            fn $f(self, o: W) -> W {
+                self.zip(o, |a, b| a $op b)
+            }
+        }
+        impl std::ops::$tr<W> for f64 {
+            type Output = W;
+            #[inline(always)]
+            fn $f(self, o: W) -> W {
+                W::splat(self) $op o
+            }
+        }
+    };
+}
+lane_op!(Add, add, +);
+lane_op!(Sub, sub, -);
+lane_op!(Mul, mul, *);
+lane_op!(Div, div, /);
+
+impl std::ops::Neg for W {
+    type Output = W;
+    #[inline(always)]
+    fn neg(self) -> W {
+        self.map(|x| -x)
+    }
+}
+
 #[inline(always)]
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+fn dot(a: W3, b: W3) -> W {
     (a[0] * b[0]) + (a[1] * b[1]) + (a[2] * b[2])
 }
 
 #[inline(always)]
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+fn cross(a: W3, b: W3) -> W3 {
     [
         a[1] * b[2] - b[1] * a[2],
         a[2] * b[0] - b[2] * a[0],
@@ -153,13 +252,22 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     ]
 }
 
+/// `v[k] * x` for each component.
 #[inline(always)]
-fn pick(c: bool, a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        if c { a[0] } else { b[0] },
-        if c { a[1] } else { b[1] },
-        if c { a[2] } else { b[2] },
-    ]
+fn scale3(v: W3, x: W) -> W3 {
+    v.map(|c| c * x)
+}
+
+#[inline(always)]
+fn get3(v: &[L; 3], l: usize) -> W3 {
+    [W::get(&v[0], l), W::get(&v[1], l), W::get(&v[2], l)]
+}
+
+#[inline(always)]
+fn put3(v: &mut [L; 3], l: usize, x: W3) {
+    for (c, x) in v.iter_mut().zip(x) {
+        x.put(c, l);
+    }
 }
 
 #[inline(always)]
@@ -177,30 +285,27 @@ fn set3(v: &mut [L; 3], l: usize, x: [f64; 3]) {
 /// The law on every lane of `b`; each line mirrors one of `pair_force` and `ContactLaw::force`.
 #[inline(always)]
 fn evaluate(b: &mut Block, c: &Constants) {
-    for l in 0..LANES {
-        let d = lane3(&b.d, l);
-        let (ra, rb) = (b.ra[l], b.rb[l]);
+    let zero = W::splat(0.0);
+    for l in 0..HALF {
+        let d = get3(&b.d, l);
+        let (ra, rb) = (W::get(&b.ra, l), W::get(&b.rb, l));
         let reach = ra + rb;
         let dist = dot(d, d).sqrt();
         let overlap = reach - dist;
         let inv = 1.0 / dist;
-        let n = if dist > 0.0 {
-            [d[0] * inv, d[1] * inv, d[2] * inv]
-        } else {
-            [0.0, 0.0, 1.0]
-        };
+        let n = dist
+            .gt(zero)
+            .pick3(scale3(d, inv), [zero, zero, W::splat(1.0)]);
         let (la, lb) = (ra - 0.5 * overlap, rb - 0.5 * overlap);
         let ca = [-n[0] * la, -n[1] * la, -n[2] * la];
-        let cb = [n[0] * lb, n[1] * lb, n[2] * lb];
-        let (oa, ob) = (lane3(&b.oa, l), lane3(&b.ob, l));
+        let cb = scale3(n, lb);
+        let (oa, ob) = (get3(&b.oa, l), get3(&b.ob, l));
         let (wa, wb) = (cross(oa, ca), cross(ob, cb));
-        let (va, vb) = (lane3(&b.va, l), lane3(&b.vb, l));
-        let rv = [
-            (va[0] + wa[0]) - (vb[0] + wb[0]),
-            (va[1] + wa[1]) - (vb[1] + wb[1]),
-            (va[2] + wa[2]) - (vb[2] + wb[2]),
-        ];
-        let (r_eff, m_eff) = effective_radius_and_mass(ra, rb, b.ma[l], b.mb[l]);
+        let (va, vb) = (get3(&b.va, l), get3(&b.vb, l));
+        let rv: W3 = std::array::from_fn(|k| (va[k] + wa[k]) - (vb[k] + wb[k]));
+        let eff = [0, HALF]
+            .map(|h| effective_radius_and_mass(b.ra[l + h], b.rb[l + h], b.ma[l + h], b.mb[l + h]));
+        let (r_eff, m_eff) = (W(eff.map(|e| e.0)), W(eff.map(|e| e.1)));
 
         // ContactLaw::force with δ_ref = 0.
         let delta = overlap;
@@ -210,87 +315,60 @@ fn evaluate(b: &mut Block, c: &Constants) {
         let st = c.eight_g_star * a;
         let e_n = 0.4 * fn_el * delta;
         let gamma_n = c.damping * (sn * m_eff).sqrt();
-        let gamma_t = gamma_n * c.tangential_damping_ratio;
+        let gamma_t = gamma_n * W::splat(c.tangential_damping_ratio);
         let vn = dot(rv, n);
-        let fn_total = (fn_el - gamma_n * vn).max(0.0);
-        let visc = -(fn_total - fn_el) * vn * c.dt;
-        let vt = [rv[0] - n[0] * vn, rv[1] - n[1] * vn, rv[2] - n[2] * vn];
+        let fn_total = (fn_el - gamma_n * vn).max0();
+        let dt = W::splat(c.dt);
+        let visc = -(fn_total - fn_el) * vn * dt;
+        let vt: W3 = std::array::from_fn(|k| rv[k] - n[k] * vn);
 
-        let old = lane3(&b.shear, l);
+        let old = get3(&b.shear, l);
         let odn = dot(old, n);
-        let s1 = [
-            old[0] - n[0] * odn,
-            old[1] - n[1] * odn,
-            old[2] - n[2] * odn,
-        ];
+        let s1: W3 = std::array::from_fn(|k| old[k] - n[k] * odn);
         let (l_old2, l_new2) = (dot(old, old), dot(s1, s1));
         let scale = (l_old2 / l_new2).sqrt();
-        let s2 = pick(
-            l_new2 > 0.0,
-            [s1[0] * scale, s1[1] * scale, s1[2] * scale],
-            s1,
-        );
+        let s2 = l_new2.gt(zero).pick3(scale3(s1, scale), s1);
         let s_rot2 = dot(s2, s2);
-        let stiffening = 0.5 * (st - b.st_prev[l]) * s_rot2;
-        let s3 = [
-            s2[0] + vt[0] * c.dt,
-            s2[1] + vt[1] * c.dt,
-            s2[2] + vt[2] * c.dt,
-        ];
-        let trial = [
-            -st * s3[0] - gamma_t * vt[0],
-            -st * s3[1] - gamma_t * vt[1],
-            -st * s3[2] - gamma_t * vt[2],
-        ];
+        let stiffening = 0.5 * (st - W::get(&b.st_prev, l)) * s_rot2;
+        let s3: W3 = std::array::from_fn(|k| s2[k] + vt[k] * dt);
+        let trial: W3 = std::array::from_fn(|k| -st * s3[k] - gamma_t * vt[k]);
         let ft_max = c.friction * fn_total;
         let trial2 = dot(trial, trial);
-        let sliding = trial2 > ft_max * ft_max;
+        let sliding = trial2.gt(ft_max * ft_max);
 
         // Sliding: the force is capped, the spring keeps what the cap leaves after the dashpot.
         let trial_len = trial2.sqrt();
         let cap = ft_max / trial_len;
-        let f_slide = pick(
-            trial_len > 0.0,
-            [trial[0] * cap, trial[1] * cap, trial[2] * cap],
-            [0.0; 3],
-        );
+        let f_slide = trial_len.gt(zero).pick3(scale3(trial, cap), [zero; 3]);
         let minus_inv_st = -1.0 / st;
-        let s_slide = pick(
-            st > 0.0,
-            [
-                (f_slide[0] + gamma_t * vt[0]) * minus_inv_st,
-                (f_slide[1] + gamma_t * vt[1]) * minus_inv_st,
-                (f_slide[2] + gamma_t * vt[2]) * minus_inv_st,
-            ],
-            [0.0; 3],
+        let s_slide = st.gt(zero).pick3(
+            std::array::from_fn(|k| (f_slide[k] + gamma_t * vt[k]) * minus_inv_st),
+            [zero; 3],
         );
         let fric_slide =
-            0.0 + (-dot(f_slide, vt) * c.dt - 0.5 * st * (dot(s_slide, s_slide) - s_rot2));
-        let visc_stick = visc + gamma_t * dot(vt, vt) * c.dt;
+            0.0 + (-dot(f_slide, vt) * dt - 0.5 * st * (dot(s_slide, s_slide) - s_rot2));
+        let visc_stick = visc + gamma_t * dot(vt, vt) * dt;
 
-        let ft = pick(sliding, f_slide, trial);
-        let s = pick(sliding, s_slide, s3);
-        let force = [
-            n[0] * fn_total + ft[0],
-            n[1] * fn_total + ft[1],
-            n[2] * fn_total + ft[2],
-        ];
-        let minus = [-force[0], -force[1], -force[2]];
+        let ft = sliding.pick3(f_slide, trial);
+        let s = sliding.pick3(s_slide, s3);
+        let force: W3 = std::array::from_fn(|k| n[k] * fn_total + ft[k]);
+        let minus = force.map(|f| -f);
         let ta = cross(ca, force);
         let tb = cross(cb, minus);
 
-        b.valid[l] = overlap > 0.0;
-        set3(&mut b.shear, l, s);
-        b.st[l] = st;
-        set3(&mut b.force, l, force);
-        set3(&mut b.torque_a, l, [ta[0] + 0.0, ta[1] + 0.0, ta[2] + 0.0]);
-        set3(&mut b.torque_b, l, [tb[0] - 0.0, tb[1] - 0.0, tb[2] - 0.0]);
-        b.normal_force[l] = fn_total;
-        b.elastic[l] = e_n + 0.5 * st * dot(s, s);
-        b.friction[l] = if sliding { fric_slide } else { 0.0 };
-        b.viscous[l] = if sliding { visc } else { visc_stick };
-        b.stiffening[l] = stiffening;
-        b.force_len[l] = dot(force, force).sqrt();
+        let valid = overlap.gt(zero);
+        (b.valid[l], b.valid[l + HALF]) = (valid.0[0], valid.0[1]);
+        put3(&mut b.shear, l, s);
+        st.put(&mut b.st, l);
+        put3(&mut b.force, l, force);
+        put3(&mut b.torque_a, l, ta.map(|x| x + zero));
+        put3(&mut b.torque_b, l, tb.map(|x| x - zero));
+        fn_total.put(&mut b.normal_force, l);
+        (e_n + 0.5 * st * dot(s, s)).put(&mut b.elastic, l);
+        sliding.pick(fric_slide, zero).put(&mut b.friction, l);
+        sliding.pick(visc, visc_stick).put(&mut b.viscous, l);
+        stiffening.put(&mut b.stiffening, l);
+        dot(force, force).sqrt().put(&mut b.force_len, l);
     }
 }
 

@@ -394,6 +394,9 @@ pub(super) struct Chunk<'a> {
     pub torque: &'a mut [DVec3],
     /// Normal force magnitude, N.
     pub normal_force: &'a mut [f64],
+    /// Bit `k % 8` of byte `k / 8`: pair `k` may hold a force or a history. Zero only where
+    /// the pair is clear, so the pairs apart whose bit is zero need not be cleared again.
+    pub held: &'a mut [u8],
 }
 
 impl Chunk<'_> {
@@ -410,20 +413,6 @@ impl Chunk<'_> {
     /// Forgets pair `k`: no force, no history.
     #[inline(always)]
     pub fn clear(&mut self, k: usize) {
-        // Most pairs apart were apart in the last step too: reading that they are clear costs
-        // less than writing them again.
-        let zero = |v: DVec3| (v.x.to_bits() | v.y.to_bits() | v.z.to_bits()) == 0;
-        if self.rolling.is_empty()
-            && self.references.is_empty()
-            && self.normal_force[k].to_bits() == 0
-            && zero(self.force[k])
-            && zero(self.spring[k].shear)
-            && self.spring[k].tangential_stiffness.to_bits() == 0
-            && zero(self.torque[2 * k])
-            && zero(self.torque[2 * k + 1])
-        {
-            return;
-        }
         self.spring[k] = Spring::default();
         if let Some(m) = self.rolling.get_mut(k) {
             *m = DVec3::ZERO;
@@ -859,6 +848,8 @@ fn plain_pairs_with(
 pub(super) struct Sorted {
     lists: [[u16; PAIR_CHUNK]; 3],
     len: [usize; 3],
+    /// The overlapping pairs, as [`Chunk::held`]'s bits: what those bits are after the stage.
+    pub near: [u8; PAIR_CHUNK / 8],
 }
 
 impl Default for Sorted {
@@ -866,6 +857,7 @@ impl Default for Sorted {
         Sorted {
             lists: [[0; PAIR_CHUNK]; 3],
             len: [0; 3],
+            near: [0; PAIR_CHUNK / 8],
         }
     }
 }
@@ -879,15 +871,15 @@ impl Sorted {
     pub fn special(&self) -> &[u16] {
         &self.lists[1][..self.len[1]]
     }
-    /// Pairs apart.
+    /// Pairs apart that may hold a force or a history ([`Chunk::held`]).
     pub fn apart(&self) -> &[u16] {
         &self.lists[2][..self.len[2]]
     }
 }
 
 /// Sorts pairs `from..` of the chunk, one at a time and without branches (so neither law
-/// mispredicts a branch per pair). `simple`: the lane kernel applies to the model;
-/// `decaying[k]`: pair `k` is inside a reference overlap.
+/// mispredicts a branch per pair), and sets their bits of `s.near`. `simple`: the lane kernel
+/// applies to the model; `decaying[k]`: pair `k` is inside a reference overlap.
 #[inline(always)]
 fn sort_pairs_from(ch: &Chunk, simple: bool, decaying: &[bool], from: usize, s: &mut Sorted) {
     let p = ch.p;
@@ -895,14 +887,17 @@ fn sort_pairs_from(ch: &Chunk, simple: bool, decaying: &[bool], from: usize, s: 
         let (a, b) = (ch.i[k] as usize, ch.j[k] as usize);
         let reach = p.radius[a] + p.radius[b];
         let near = (p.pos[a] - p.pos[b]).length_squared() < reach * reach;
+        let held = ch.held[k / 8] >> (k % 8) & 1 == 1;
         let simple = simple && !dec;
-        for (list, go) in [near && simple, near && !simple, !near]
+        for (list, go) in [near && simple, near && !simple, !near && held]
             .into_iter()
             .enumerate()
         {
             s.lists[list][s.len[list]] = k as u16;
             s.len[list] += go as usize;
         }
+        let bit = 1 << (k % 8);
+        s.near[k / 8] = (s.near[k / 8] & !bit) | if near { bit } else { 0 };
     }
 }
 
@@ -947,7 +942,12 @@ unsafe fn sort_pairs_avx512(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut
                 0
             };
             let ks = _mm_add_epi16(_mm_set1_epi16(k0 as i16), lane);
-            for (list, mask) in [near & easy, near & !easy, !near].into_iter().enumerate() {
+            let held = ch.held[k0 / 8];
+            s.near[k0 / 8] = near;
+            for (list, mask) in [near & easy, near & !easy, !near & held]
+                .into_iter()
+                .enumerate()
+            {
                 let at = s.lists[list].as_mut_ptr().add(s.len[list]);
                 _mm_mask_compressstoreu_epi16(at.cast(), mask, ks);
                 s.len[list] += mask.count_ones() as usize;
@@ -1024,7 +1024,9 @@ unsafe fn sort_pairs_avx2(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut S
             let calm = _mm_movemask_epi8(_mm_cmpeq_epi8(dec, _mm_setzero_si128())) as u32 & 0xff;
             let easy = if simple { calm } else { 0 };
             let ks = _mm_add_epi16(_mm_set1_epi16(k0 as i16), lane);
-            for (list, mask) in [near & easy, near & !easy & 0xff, !near & 0xff]
+            let held = ch.held[k0 / 8] as u32;
+            s.near[k0 / 8] = near as u8;
+            for (list, mask) in [near & easy, near & !easy & 0xff, !near & held]
                 .into_iter()
                 .enumerate()
             {
@@ -1146,6 +1148,7 @@ mod tests {
                 force: &mut force,
                 torque: &mut torque,
                 normal_force: &mut fnm,
+                held: &mut [],
             };
             kernel(&mut ch, &idx, &law, 1e-7, &mut t);
             (spring, force, torque, fnm, t)
@@ -1213,39 +1216,57 @@ mod tests {
             p.pos[i[1] as usize] - DVec3::new(p.radius[i[1] as usize] + p.radius[exact], 0.0, 0.0);
         p.pos[j[2] as usize].x = f64::NAN;
         let decaying: Vec<bool> = (0..n).map(|k| k % 5 == 0).collect();
-        for simple in [true, false] {
-            for len in [n, n - 5, LANES, 3] {
-                let ch = Chunk {
-                    p: &p,
-                    base: 0,
-                    i: &i[..len],
-                    j: &j[..len],
-                    spring: &mut spring[..len],
-                    rolling: &mut [],
-                    references: &mut [],
-                    force: &mut [],
-                    torque: &mut [],
-                    normal_force: &mut [],
-                };
-                let (mut fast, mut slow) = (Sorted::default(), Sorted::default());
-                sort_pairs_from(&ch, simple, &decaying, 0, &mut slow);
-                // Every build this CPU runs, the dispatched one last.
-                for isa in Isa::ALL.into_iter().filter(|isa| isa.runs(p.len())) {
-                    sort_pairs_with(isa, &ch, simple, &decaying, &mut fast);
-                    assert_eq!(fast.plain(), slow.plain(), "{isa:?}");
-                    assert_eq!(fast.special(), slow.special(), "{isa:?}");
-                    assert_eq!(fast.apart(), slow.apart(), "{isa:?}");
-                }
-                sort_pairs(&ch, simple, &decaying, &mut fast);
-                assert_eq!(fast.plain(), slow.plain());
-                let all = fast.plain().len() + fast.special().len() + fast.apart().len();
-                assert_eq!(all, len, "every pair in one list");
-                // The lane kernel takes no pair where it does not apply, nor a decaying one.
-                assert_eq!(fast.plain().is_empty(), !simple || len < LANES);
-                assert!(fast.plain().iter().all(|&k| !decaying[k as usize]));
-                if len == n {
-                    assert!(fast.apart().contains(&1) && fast.apart().contains(&2));
-                    assert!(fast.special().contains(&5), "overlapping and decaying");
+        // Every pair may hold a result (as after a rebuild), or only some.
+        for pattern in [u8::MAX, 0b1010_0110] {
+            for simple in [true, false] {
+                for len in [n, n - 5, LANES, 3] {
+                    let mut held = vec![pattern; len.div_ceil(8)];
+                    let ch = Chunk {
+                        p: &p,
+                        base: 0,
+                        i: &i[..len],
+                        j: &j[..len],
+                        spring: &mut spring[..len],
+                        rolling: &mut [],
+                        references: &mut [],
+                        force: &mut [],
+                        torque: &mut [],
+                        normal_force: &mut [],
+                        held: &mut held,
+                    };
+                    let (mut fast, mut slow) = (Sorted::default(), Sorted::default());
+                    sort_pairs_from(&ch, simple, &decaying, 0, &mut slow);
+                    let bit = |s: &Sorted, k: usize| s.near[k / 8] >> (k % 8) & 1 == 1;
+                    // Every build this CPU runs, the dispatched one last.
+                    for isa in Isa::ALL.into_iter().filter(|isa| isa.runs(p.len())) {
+                        sort_pairs_with(isa, &ch, simple, &decaying, &mut fast);
+                        assert_eq!(fast.plain(), slow.plain(), "{isa:?}");
+                        assert_eq!(fast.special(), slow.special(), "{isa:?}");
+                        assert_eq!(fast.apart(), slow.apart(), "{isa:?}");
+                        assert!((0..len).all(|k| bit(&fast, k) == bit(&slow, k)), "{isa:?}");
+                    }
+                    sort_pairs(&ch, simple, &decaying, &mut fast);
+                    assert_eq!(fast.plain(), slow.plain());
+                    // The near bits are the overlapping pairs, those the laws take.
+                    for k in 0..len {
+                        let listed = fast.plain().contains(&(k as u16))
+                            || fast.special().contains(&(k as u16));
+                        assert_eq!(bit(&fast, k), listed, "pair {k}");
+                    }
+                    // A pair apart is listed, to be cleared, only if it may hold a result.
+                    let held_bit = |k: usize| pattern >> (k % 8) & 1 == 1;
+                    assert!(fast.apart().iter().all(|&k| held_bit(k as usize)));
+                    let apart_held = (0..len).filter(|&k| !bit(&fast, k) && held_bit(k)).count();
+                    assert_eq!(fast.apart().len(), apart_held);
+                    // The lane kernel takes no pair where it does not apply, nor a decaying one.
+                    assert_eq!(fast.plain().is_empty(), !simple || len < LANES);
+                    assert!(fast.plain().iter().all(|&k| !decaying[k as usize]));
+                    if len == n {
+                        assert!(fast.special().contains(&5), "overlapping and decaying");
+                        if pattern == u8::MAX {
+                            assert!(fast.apart().contains(&1) && fast.apart().contains(&2));
+                        }
+                    }
                 }
             }
         }

@@ -162,6 +162,10 @@ pub struct ContactSet {
     /// rebuilds misses no pair.
     pub growth_allowance: f64,
     totals: Vec<PairTotals>,
+    /// [`lanes::Chunk::held`]'s bits, all pairs: set at a rebuild, then the overlapping pairs
+    /// of the last stage (derived, so not saved: a list read from a checkpoint starts all set).
+    #[serde(skip)]
+    held: Vec<u8>,
 }
 
 impl ContactSet {
@@ -324,6 +328,7 @@ impl ContactSet {
         self.adjacency = adj;
         self.reference_pos = particles.pos.clone();
         self.totals = vec![PairTotals::default(); np.div_ceil(PAIR_CHUNK)];
+        self.held = vec![u8::MAX; np.div_ceil(8)];
         self.rebuilds += 1;
     }
 
@@ -394,6 +399,9 @@ impl ContactSet {
             self.rolling = vec![DVec3::ZERO; np];
         }
         let with_rolling = !self.rolling.is_empty();
+        if self.held.len() != np.div_ceil(8) {
+            self.held = vec![u8::MAX; np.div_ceil(8)];
+        }
         // Each chunk's reference overlaps, as disjoint mutable slices.
         let mut refs: Vec<&mut [Reference]> = Vec::with_capacity(self.totals.len());
         let mut rest = self.references.as_mut_slice();
@@ -421,10 +429,11 @@ impl ContactSet {
             .zip(self.totals.iter_mut())
             .zip(refs)
             .zip(rolling)
+            .zip(self.held.chunks_mut(PAIR_CHUNK / 8))
             .collect();
         for_each_affine(
             chunks,
-            |c, ((((((spring, force), torque), fnm), tot), refs), rolling)| {
+            |c, (((((((spring, force), torque), fnm), tot), refs), rolling), held)| {
                 let base = c * PAIR_CHUNK;
                 let mut ch = Chunk {
                     p,
@@ -437,6 +446,7 @@ impl ContactSet {
                     force,
                     torque,
                     normal_force: fnm,
+                    held,
                 };
                 *tot = force_chunk(&mut ch, &law, dt, reference_force_cap);
             },
@@ -537,6 +547,8 @@ fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f
     for &k in apart {
         ch.clear(k as usize);
     }
+    let n = ch.held.len();
+    ch.held.copy_from_slice(&sorted.near[..n]);
     t
 }
 

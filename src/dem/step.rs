@@ -209,6 +209,9 @@ impl GatherContext<'_> {
         let mut s = ChunkSums::default();
         let candidates = self.candidates.chunk(c);
         let (mut cur, mut cand) = (0, 0);
+        // |net force|² of each particle: their roots are taken after the loop, where they are
+        // independent (in the loop each waited for its particle's whole sum).
+        let mut net2 = [0.0; PARTICLE_CHUNK];
         for k in 0..force.len() {
             let i = c * PARTICLE_CHUNK + k;
             let (mut f, mut t) = self.contacts.gather(i);
@@ -262,7 +265,7 @@ impl GatherContext<'_> {
             let fg = self.gravity * p.mass[i];
             f += fg;
             s.gravity_power += fg.dot(v);
-            s.net_force_sum += f.length();
+            net2[k] = f.length_squared();
             if !(f.is_finite() && x.is_finite()) && s.bad.is_none() {
                 s.bad = Some(i);
             }
@@ -278,6 +281,10 @@ impl GatherContext<'_> {
                 omega[k] += t * (h / p.inertia[i]);
             }
         }
+        let net = &mut net2[..force.len()];
+        // Vectorised roots, then the sum in particle order.
+        net.iter_mut().for_each(|f2| *f2 = f2.sqrt());
+        s.net_force_sum = net.iter().fold(0.0, |sum, f| sum + f);
         s
     }
 }

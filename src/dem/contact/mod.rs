@@ -145,9 +145,14 @@ pub struct ContactSet {
     /// Normal force magnitude in the last step, N (0 when not touching).
     pub normal_force: Vec<f64>,
     /// Per particle: start of its entries in `adjacency` (CSR, length N+1).
-    pub adjacency_start: Vec<u32>,
+    adjacency_start: Vec<u32>,
     /// Per particle, `2 × pair + side` of its pairs in pair order, `side` 1 where it is `j`.
-    pub adjacency: Vec<u32>,
+    adjacency: Vec<u32>,
+    /// Every entry of `adjacency` is below twice the pair count (true after a rebuild; a list
+    /// read from a checkpoint is checked at its first pair stage): the gather then reads the
+    /// pair results without bounds checks.
+    #[serde(skip)]
+    adjacency_checked: bool,
     /// Positions at the last rebuild, m.
     pub reference_pos: Vec<DVec3>,
     /// Verlet skin, m.
@@ -326,6 +331,7 @@ impl ContactSet {
         }
         self.adjacency_start = start;
         self.adjacency = adj;
+        self.adjacency_checked = true;
         self.reference_pos = particles.pos.clone();
         self.totals = vec![PairTotals::default(); np.div_ceil(PAIR_CHUNK)];
         self.held = vec![u8::MAX; np.div_ceil(8)];
@@ -399,6 +405,15 @@ impl ContactSet {
             self.rolling = vec![DVec3::ZERO; np];
         }
         let with_rolling = !self.rolling.is_empty();
+        if !self.adjacency_checked {
+            let entries = 2 * np;
+            assert!(
+                self.adjacency.len() == entries
+                    && self.adjacency.iter().all(|&e| (e as usize) < entries),
+                "corrupt contact list: an adjacency entry names no pair"
+            );
+            self.adjacency_checked = true;
+        }
         if self.held.len() != np.div_ceil(8) {
             self.held = vec![u8::MAX; np.div_ceil(8)];
         }
@@ -458,7 +473,13 @@ impl ContactSet {
 
     /// Sums the pair forces and torques acting on particle `k`, in pair order.
     #[inline]
+    ///
+    /// # Panics
+    /// If the list was not checked by a pair stage since it was read from a checkpoint.
     pub fn gather(&self, k: usize) -> (DVec3, DVec3) {
+        assert!(self.adjacency_checked, "a pair stage must run first");
+        let np = self.len();
+        let (force, torque) = (&self.force[..np], &self.torque[..2 * np]);
         let (a, b) = (
             self.adjacency_start[k] as usize,
             self.adjacency_start[k + 1] as usize,
@@ -469,8 +490,16 @@ impl ContactSet {
             // The force acts on `i` and its opposite on `j`: × ±1 is exact, so this is the
             // same sum as a branch on the side, without the mispredictions.
             let sign = 1.0 - 2.0 * (e & 1) as f64;
-            f += self.force[(e >> 1) as usize] * sign;
-            t += self.torque[e as usize];
+            // SAFETY: every entry is below `2 np` (`adjacency_checked`), the length of
+            // `torque`, and so its half below `np`, that of `force`.
+            let (fe, te) = unsafe {
+                (
+                    *force.get_unchecked((e >> 1) as usize),
+                    *torque.get_unchecked(e as usize),
+                )
+            };
+            f += fe * sign;
+            t += te;
         }
         (f, t)
     }

@@ -5,11 +5,11 @@
 //! [`ContactLaw::force`] after [`super::pair_geometry`]-style kinematics, so its results are
 //! bit-identical to the scalar law (tested). Written as a loop over lanes without branches
 //! (both sides of every choice are computed and one is selected), two lanes a turn, the
-//! compiler turns it into SIMD code. On x86-64 one of three builds is chosen at run time ([`Isa`]): an AVX-512 one
-//! that loads its inputs with gathers, an AVX2 one that loads and stores them two components
-//! at a time and rearranges them by shuffles, or the portable one. Neither Rust nor LLVM fuses
-//! or reorders floating-point operations without being asked, so every build and every CPU
-//! gives the same bits.
+//! compiler turns it into SIMD code. On x86-64 one of three builds is chosen at run time
+//! ([`Isa`]): an AVX-512 one that loads its inputs with gathers, an AVX2 one that loads and
+//! stores them two components at a time and rearranges them by shuffles, or the portable one.
+//! Neither Rust nor LLVM fuses or reorders floating-point operations without being asked, so
+//! every build of the law gives the same bits on every CPU.
 //!
 //! Also here: the sort of a chunk's pairs into those the kernel takes, those the scalar law
 //! takes and those apart, with AVX2 and AVX-512 versions of it.

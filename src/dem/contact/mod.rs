@@ -148,11 +148,11 @@ pub struct ContactSet {
     adjacency_start: Vec<u32>,
     /// Per particle, `2 × pair + side` of its pairs in pair order, `side` 1 where it is `j`.
     adjacency: Vec<u32>,
-    /// Every entry of `adjacency` is below twice the pair count (true after a rebuild; a list
-    /// read from a checkpoint is checked at its first pair stage): the gather then reads the
-    /// pair results without bounds checks.
+    /// A bound that every entry of `adjacency` is below: twice the pair count, set by a
+    /// rebuild, or by a scan at the first pair stage of a list read from a checkpoint (`None`
+    /// until then). The gather reads the pair results within it without bounds checks.
     #[serde(skip)]
-    adjacency_checked: bool,
+    adjacency_bound: Option<usize>,
     /// Positions at the last rebuild, m.
     pub reference_pos: Vec<DVec3>,
     /// Verlet skin, m.
@@ -331,7 +331,7 @@ impl ContactSet {
         }
         self.adjacency_start = start;
         self.adjacency = adj;
-        self.adjacency_checked = true;
+        self.adjacency_bound = Some(2 * np);
         self.reference_pos = particles.pos.clone();
         self.totals = vec![PairTotals::default(); np.div_ceil(PAIR_CHUNK)];
         self.held = vec![u8::MAX; np.div_ceil(8)];
@@ -405,14 +405,14 @@ impl ContactSet {
             self.rolling = vec![DVec3::ZERO; np];
         }
         let with_rolling = !self.rolling.is_empty();
-        if !self.adjacency_checked {
+        if self.adjacency_bound.is_none() {
             let entries = 2 * np;
             assert!(
                 self.adjacency.len() == entries
                     && self.adjacency.iter().all(|&e| (e as usize) < entries),
                 "corrupt contact list: an adjacency entry names no pair"
             );
-            self.adjacency_checked = true;
+            self.adjacency_bound = Some(entries);
         }
         if self.held.len() != np.div_ceil(8) {
             self.held = vec![u8::MAX; np.div_ceil(8)];
@@ -472,14 +472,13 @@ impl ContactSet {
     }
 
     /// Sums the pair forces and torques acting on particle `k`, in pair order.
-    #[inline]
     ///
     /// # Panics
     /// If the list was not checked by a pair stage since it was read from a checkpoint.
+    #[inline]
     pub fn gather(&self, k: usize) -> (DVec3, DVec3) {
-        assert!(self.adjacency_checked, "a pair stage must run first");
-        let np = self.len();
-        let (force, torque) = (&self.force[..np], &self.torque[..2 * np]);
+        let bound = self.adjacency_bound.expect("a pair stage must run first");
+        let (force, torque) = (&self.force[..bound / 2], &self.torque[..bound]);
         let (a, b) = (
             self.adjacency_start[k] as usize,
             self.adjacency_start[k + 1] as usize,
@@ -490,8 +489,9 @@ impl ContactSet {
             // The force acts on `i` and its opposite on `j`: × ±1 is exact, so this is the
             // same sum as a branch on the side, without the mispredictions.
             let sign = 1.0 - 2.0 * (e & 1) as f64;
-            // SAFETY: every entry is below `2 np` (`adjacency_checked`), the length of
-            // `torque`, and so its half below `np`, that of `force`.
+            // SAFETY: every entry is below `bound` (`adjacency_bound`), the length of the
+            // slice `torque`, and so its half below `bound / 2`, that of `force` (`bound` is
+            // even).
             let (fe, te) = unsafe {
                 (
                     *force.get_unchecked((e >> 1) as usize),

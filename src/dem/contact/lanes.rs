@@ -877,6 +877,12 @@ impl Sorted {
     }
 }
 
+/// Bit `k % 8` of byte `k / 8`: how [`Chunk::held`] and [`Sorted::near`] hold one flag per pair.
+#[inline(always)]
+fn bit(bits: &[u8], k: usize) -> bool {
+    bits[k / 8] >> (k % 8) & 1 == 1
+}
+
 /// Sorts pairs `from..` of the chunk, one at a time and without branches (so neither law
 /// mispredicts a branch per pair), and sets their bits of `s.near`. `simple`: the lane kernel
 /// applies to the model; `decaying[k]`: pair `k` is inside a reference overlap.
@@ -887,7 +893,7 @@ fn sort_pairs_from(ch: &Chunk, simple: bool, decaying: &[bool], from: usize, s: 
         let (a, b) = (ch.i[k] as usize, ch.j[k] as usize);
         let reach = p.radius[a] + p.radius[b];
         let near = (p.pos[a] - p.pos[b]).length_squared() < reach * reach;
-        let held = ch.held[k / 8] >> (k % 8) & 1 == 1;
+        let held = bit(ch.held, k);
         let simple = simple && !dec;
         for (list, go) in [near && simple, near && !simple, !near && held]
             .into_iter()
@@ -1236,14 +1242,16 @@ mod tests {
                     };
                     let (mut fast, mut slow) = (Sorted::default(), Sorted::default());
                     sort_pairs_from(&ch, simple, &decaying, 0, &mut slow);
-                    let bit = |s: &Sorted, k: usize| s.near[k / 8] >> (k % 8) & 1 == 1;
                     // Every build this CPU runs, the dispatched one last.
                     for isa in Isa::ALL.into_iter().filter(|isa| isa.runs(p.len())) {
                         sort_pairs_with(isa, &ch, simple, &decaying, &mut fast);
                         assert_eq!(fast.plain(), slow.plain(), "{isa:?}");
                         assert_eq!(fast.special(), slow.special(), "{isa:?}");
                         assert_eq!(fast.apart(), slow.apart(), "{isa:?}");
-                        assert!((0..len).all(|k| bit(&fast, k) == bit(&slow, k)), "{isa:?}");
+                        assert!(
+                            (0..len).all(|k| bit(&fast.near, k) == bit(&slow.near, k)),
+                            "{isa:?}"
+                        );
                     }
                     sort_pairs(&ch, simple, &decaying, &mut fast);
                     assert_eq!(fast.plain(), slow.plain());
@@ -1251,12 +1259,13 @@ mod tests {
                     for k in 0..len {
                         let listed = fast.plain().contains(&(k as u16))
                             || fast.special().contains(&(k as u16));
-                        assert_eq!(bit(&fast, k), listed, "pair {k}");
+                        assert_eq!(bit(&fast.near, k), listed, "pair {k}");
                     }
                     // A pair apart is listed, to be cleared, only if it may hold a result.
-                    let held_bit = |k: usize| pattern >> (k % 8) & 1 == 1;
-                    assert!(fast.apart().iter().all(|&k| held_bit(k as usize)));
-                    let apart_held = (0..len).filter(|&k| !bit(&fast, k) && held_bit(k)).count();
+                    assert!(fast.apart().iter().all(|&k| bit(ch.held, k as usize)));
+                    let apart_held = (0..len)
+                        .filter(|&k| !bit(&fast.near, k) && bit(ch.held, k))
+                        .count();
                     assert_eq!(fast.apart().len(), apart_held);
                     // The lane kernel takes no pair where it does not apply, nor a decaying one.
                     assert_eq!(fast.plain().is_empty(), !simple || len < LANES);

@@ -186,8 +186,10 @@ impl Failure {
     }
 }
 
-/// Sets the global thread pool (0 = all cores); returns the thread count.
-pub fn init_threads(n: usize) -> Result<usize, Failure> {
+/// Sets the global thread pool (0 = all cores) and fixes the build of the pair kernel (see
+/// `GRAINBREAK_KERNEL` in the README); returns the thread count.
+pub fn init_compute(n: usize) -> Result<usize, Failure> {
+    crate::dem::contact::check_kernel_choice().map_err(|e| Failure::usage(anyhow::anyhow!(e)))?;
     let _ = rayon::ThreadPoolBuilder::new()
         .num_threads(n)
         .build_global();

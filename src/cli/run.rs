@@ -1,6 +1,6 @@
 //! The `run`, `check` and `bench` subcommands.
 
-use super::{Failure, init_threads};
+use super::{Failure, init_compute};
 use crate::dem::step::with_busy_workers;
 use crate::io::checkpoint;
 use crate::io::output::RunOutput;
@@ -186,7 +186,7 @@ pub fn run(
         Some(p) => Some(packing::read_packing_csv(p).map_err(Failure::usage)?),
         None => None,
     };
-    let n_threads = init_threads(cfg.solver.threads)?;
+    let n_threads = init_compute(cfg.solver.threads)?;
     let dir = out.unwrap_or_else(default_out_dir);
     prepare_out_dir(&dir, overwrite)?;
     let mut output = RunOutput::create(&dir, cfg.output.vtk).map_err(Failure::run)?;
@@ -226,7 +226,7 @@ pub fn resume(
         );
         return Ok(());
     }
-    let n_threads = init_threads(threads.unwrap_or(ck.test.config.solver.threads))?;
+    let n_threads = init_compute(threads.unwrap_or(ck.test.config.solver.threads))?;
     let cfg = ck.test.config.clone();
     let mut output = RunOutput::with_state(dir, cfg.output.vtk, ck.output);
     configure(&mut output, &cfg, stop_at_step);
@@ -457,7 +457,7 @@ pub fn bench(
             "--steps = 0: an integer >= 1"
         )));
     }
-    let n = init_threads(threads)?;
+    let n = init_compute(threads)?;
     let mut w = match packing {
         Some(path) => {
             let (pos, radius) = packing::read_packing_csv(&path)
@@ -472,7 +472,7 @@ pub fn bench(
         println!("{}", serde_json::to_string(&r).unwrap_or_default());
     } else {
         println!(
-            "{} particles ({:.3e}–{:.3e} m), {} steps of {:.3e} s on {} threads: {:.3} s, {:.3e} particle-steps/s, {:.3e} contact-steps/s, {:.3} contacts/particle, platen force {:.2} N, {} rebuilds",
+            "{} particles ({:.3e}–{:.3e} m), {} steps of {:.3e} s on {} threads: {:.3} s, {:.3e} particle-steps/s, {:.3e} contact-steps/s, {:.3} contacts/particle, platen force {:.2} N, {} rebuilds, {} pair kernel",
             r.particles,
             r.diameter_range_m[0],
             r.diameter_range_m[1],
@@ -484,7 +484,8 @@ pub fn bench(
             r.contact_steps_per_second,
             r.contacts_per_particle,
             r.platen_force_n,
-            r.rebuilds
+            r.rebuilds,
+            r.kernel
         );
         println!(
             "stages (s): integrate {:.3}, neighbours {:.3}, pair forces {:.3}, walls+gather {:.3}",
@@ -528,7 +529,7 @@ pub fn single_particle(
             .map(|r| (r[0], r[1], r[1] / (r[0] * r[0])))
             .collect(),
         None => {
-            init_threads(threads)?;
+            init_compute(threads)?;
             let (grain, model, _, _) = crate::protocol::contact_parameters(&cfg);
             let test = crate::protocol::single_particle::SingleParticleTest {
                 strength: crate::protocol::crushing_parameters(&cfg, k.d_ref_m, grain, model)

@@ -47,6 +47,8 @@ pub struct BenchResult {
     pub rebuilds: u64,
     /// Seconds per stage: integrate, neighbours, pair forces, walls+gather.
     pub stage_seconds: [f64; 4],
+    /// Build of the pair kernel that ran (`avx512`, `avx2` or `portable`).
+    pub kernel: String,
 }
 
 /// Builds the benchmark world from `x,y,z,radius` rows, tiled `tiles × tiles` times in x–y
@@ -239,6 +241,7 @@ fn run_bench_here(
         rebuilds: w.contacts.rebuilds - rebuilds0,
         stage_seconds: [t.integrate, t.neighbours, t.pair_forces, t.walls_gather]
             .map(|d| d.as_secs_f64()),
+        kernel: crate::dem::contact::kernel_for(w.particles.len()).to_string(),
     })
 }
 

@@ -87,13 +87,164 @@ impl Isa {
         }
     }
 
-    /// The fastest build this CPU runs for a world of `particles`.
+    /// The name `GRAINBREAK_KERNEL` takes.
+    fn name(self) -> &'static str {
+        match self {
+            Isa::Portable => "portable",
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => "avx2",
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => "avx512",
+        }
+    }
+
+    /// The build the pair stage uses for a world of `particles`: the first of [`ranking`] that
+    /// runs for it.
     fn best(particles: usize) -> Isa {
-        Isa::ALL
-            .into_iter()
+        let ranking = match ranking() {
+            Ok(r) => r,
+            Err(e) => panic!("{e}"),
+        };
+        ranking
+            .iter()
+            .copied()
             .find(|isa| isa.runs(particles))
             .unwrap_or(Isa::Portable)
     }
+}
+
+/// The builds this CPU runs, in the order the pair stage prefers them; fixed once per process.
+/// `GRAINBREAK_KERNEL` (`avx512`, `avx2`, `portable`) puts the one it names first; otherwise
+/// (or with `auto`) they are ranked by timing each on a small bed of overlapping pairs, a few
+/// milliseconds. Which build is fastest depends on the CPU, not on its features: AVX-512's
+/// gathers are quick on some cores and slow on others (on a Zen 5 core the AVX-512 pair stage
+/// took 1.5 times the AVX2 one's time). Every build gives the same bits, so the choice changes
+/// the speed only.
+fn ranking() -> Result<&'static [Isa], String> {
+    static RANKING: std::sync::OnceLock<Result<Vec<Isa>, String>> = std::sync::OnceLock::new();
+    RANKING
+        .get_or_init(|| rank(std::env::var("GRAINBREAK_KERNEL").ok().as_deref()))
+        .as_ref()
+        .map(Vec::as_slice)
+        .map_err(Clone::clone)
+}
+
+/// [`ranking`] for the value `named` of `GRAINBREAK_KERNEL`.
+fn rank(named: Option<&str>) -> Result<Vec<Isa>, String> {
+    let here: Vec<Isa> = Isa::ALL
+        .into_iter()
+        .filter(|isa| isa.runs(PAIR_CHUNK))
+        .collect();
+    let names = || {
+        let all: Vec<&str> = here.iter().map(|isa| isa.name()).collect();
+        all.join(", ")
+    };
+    match named.map(str::trim) {
+        None | Some("" | "auto") => Ok(timed_ranking(&here)),
+        Some(name) => match here.iter().position(|isa| isa.name() == name) {
+            Some(at) => {
+                let mut r = here.clone();
+                let first = r.remove(at);
+                r.insert(0, first);
+                Ok(r)
+            }
+            None => Err(format!(
+                "GRAINBREAK_KERNEL = {name:?}: expected auto or a build this CPU runs ({})",
+                names()
+            )),
+        },
+    }
+}
+
+/// `builds` ordered by the least time each took, in seven interleaved rounds, to sort and
+/// evaluate one chunk of pairs of a lattice of overlapping spheres.
+fn timed_ranking(builds: &[Isa]) -> Vec<Isa> {
+    // 13³ spheres of radius 0.5 mm at 0.99 mm spacing, with their +x, +y, +z neighbours: about
+    // 6,000 pairs, of which one chunk is timed; mixed velocities so that some pairs slide.
+    let (side, r) = (13usize, 5e-4);
+    let mut p = ParticleSet::default();
+    for c in 0..side * side * side {
+        let at = |d: usize| (d as f64) * 0.99e-3;
+        let (x, y, z) = (c % side, c / side % side, c / (side * side));
+        let k = c as f64;
+        p.push(DVec3::new(at(x), at(y), at(z)), r, 2650.0);
+        p.vel[c] = DVec3::new((0.7 * k).sin(), (1.3 * k).cos(), (0.3 * k).sin()) * 1e-2;
+        p.omega[c] = DVec3::new((1.1 * k).cos(), (0.5 * k).sin(), (0.9 * k).cos()) * 10.0;
+    }
+    let (mut i, mut j) = (vec![], vec![]);
+    for c in 0..p.len() {
+        let (x, y, z) = (c % side, c / side % side, c / (side * side));
+        for (ok, step) in [
+            (x + 1 < side, 1),
+            (y + 1 < side, side),
+            (z + 1 < side, side * side),
+        ] {
+            if ok && i.len() < PAIR_CHUNK {
+                i.push(c as u32);
+                j.push((c + step) as u32);
+            }
+        }
+    }
+    let n = i.len();
+    let m = crate::dem::materials::Material {
+        youngs_modulus_pa: 7e10,
+        poisson_ratio: 0.3,
+    };
+    let law = ContactLaw::new(&crate::dem::materials::PairParameters::new(
+        crate::dem::materials::ContactModel::HertzMindlin,
+        &m,
+        &m,
+        0.5,
+        0.5,
+        0.0,
+    ));
+    let (mut spring, mut force, mut torque, mut fnm) = (
+        vec![Spring::default(); n],
+        vec![DVec3::ZERO; n],
+        vec![DVec3::ZERO; 2 * n],
+        vec![0.0; n],
+    );
+    let mut held = vec![u8::MAX; n.div_ceil(8)];
+    let decaying = [false; PAIR_CHUNK];
+    let mut least = vec![f64::INFINITY; builds.len()];
+    let mut sorted = Sorted::default();
+    for _ in 0..7 {
+        for (b, &isa) in builds.iter().enumerate() {
+            let mut ch = Chunk {
+                p: &p,
+                base: 0,
+                i: &i,
+                j: &j,
+                spring: &mut spring,
+                rolling: &mut [],
+                references: &mut [],
+                force: &mut force,
+                torque: &mut torque,
+                normal_force: &mut fnm,
+                held: &mut held,
+            };
+            let start = std::time::Instant::now();
+            sort_pairs_with(isa, &ch, true, &decaying, &mut sorted);
+            let plain = sorted.plain().to_vec();
+            plain_pairs_with(isa, &mut ch, &plain, &law, 1e-6, &mut PairTotals::default());
+            least[b] = least[b].min(start.elapsed().as_secs_f64());
+        }
+    }
+    let mut order: Vec<usize> = (0..builds.len()).collect();
+    order.sort_by(|&a, &b| least[a].total_cmp(&least[b]));
+    order.into_iter().map(|b| builds[b]).collect()
+}
+
+/// Fixes the builds' order for this process; the error says why `GRAINBREAK_KERNEL` is refused
+/// (the pair stage would panic with it).
+pub fn check_kernel_choice() -> Result<(), String> {
+    ranking().map(|_| ())
+}
+
+/// The name of the build the pair stage uses for a world of `particles`: `avx512`, `avx2` or
+/// `portable`.
+pub fn kernel_for(particles: usize) -> &'static str {
+    Isa::best(particles).name()
 }
 
 type L = [f64; LANES];
@@ -1205,6 +1356,31 @@ mod tests {
         assert!(
             sliding > 0 && stuck > 0,
             "both regimes covered: {sliding} sliding, {stuck} sticking"
+        );
+    }
+
+    #[test]
+    fn the_kernel_named_comes_first_and_a_bad_name_is_refused() {
+        let here: Vec<Isa> = Isa::ALL
+            .into_iter()
+            .filter(|isa| isa.runs(PAIR_CHUNK))
+            .collect();
+        for isa in &here {
+            let r = rank(Some(isa.name())).expect("a build this CPU runs");
+            assert_eq!(r[0], *isa);
+            assert_eq!(r.len(), here.len());
+            assert!(here.iter().all(|h| r.contains(h)));
+        }
+        // Timed: every build this CPU runs, once each.
+        for auto in [None, Some("auto"), Some("")] {
+            let r = rank(auto).expect("auto");
+            assert_eq!(r.len(), here.len());
+            assert!(here.iter().all(|h| r.contains(h)));
+        }
+        let e = rank(Some("avx1024")).unwrap_err();
+        assert!(
+            e.contains("GRAINBREAK_KERNEL") && e.contains("portable"),
+            "{e}"
         );
     }
 

@@ -241,7 +241,7 @@ fn run_bench_here(
         rebuilds: w.contacts.rebuilds - rebuilds0,
         stage_seconds: [t.integrate, t.neighbours, t.pair_forces, t.walls_gather]
             .map(|d| d.as_secs_f64()),
-        kernel: crate::dem::contact::kernel_for(w.particles.len()).to_string(),
+        kernel: crate::dem::contact::kernel().to_string(),
     })
 }
 

@@ -6,13 +6,14 @@
 //! bit-identical to the scalar law (tested). Written as a loop over lanes without branches
 //! (both sides of every choice are computed and one is selected), two lanes a turn, the
 //! compiler turns it into SIMD code. On x86-64 one of three builds is chosen at run time
-//! ([`Isa`]): an AVX-512 one that loads its inputs with gathers, an AVX2 one that loads and
-//! stores them two components at a time and rearranges them by shuffles, or the portable one.
+//! ([`Isa`]): an AVX2 one that loads and stores the inputs two components at a time and
+//! rearranges them by shuffles, the same code built for AVX-512 (whose 32 vector registers
+//! spare the law most of its spills to the stack), or the portable one.
 //! Neither Rust nor LLVM fuses or reorders floating-point operations without being asked, so
 //! every build of the law gives the same bits on every CPU.
 //!
 //! Also here: the sort of a chunk's pairs into those the kernel takes, those the scalar law
-//! takes and those apart, with AVX2 and AVX-512 versions of it.
+//! takes and those apart, with an AVX2 version of it.
 
 use super::effective_radius_and_mass;
 use super::law::ContactLaw;
@@ -23,23 +24,17 @@ use crate::math::DVec3;
 /// Pairs evaluated together.
 pub const LANES: usize = 8;
 
-/// Lanes of one AVX-512 gather of `f64` (eight 32-bit indices).
-#[cfg(target_arch = "x86_64")]
-const GATHER: usize = 8;
-#[cfg(target_arch = "x86_64")]
+/// The AVX2 code takes a block as two halves of four lanes and packs the indices of eight
+/// pairs with one shuffle.
+// The AVX2 code takes a block as two halves of four lanes and packs the indices of eight pairs
+// with one shuffle.
 const _: () = assert!(
-    LANES == GATHER,
-    "stage_gather fills a block with one gather per scalar, the AVX2 code takes a block as two \
-     halves of four and packs the indices of eight pairs with one shuffle"
+    LANES == 8,
+    "the AVX2 staging, write-back and sort take 8 lanes"
 );
 
-/// The gathers index `f64` arrays with 32-bit `3 × particle + component`: worlds of more
-/// particles than this take the scalar loads.
-#[cfg(target_arch = "x86_64")]
-const GATHER_MAX_PARTICLES: usize = (i32::MAX as usize) / 4;
-
-/// Which build of the pair stage's vector code runs: chosen per chunk from what the CPU has.
-/// All give the same bits (tested).
+/// A build of the pair stage's vector code: the pair stage uses the first of [`ranking`]. All
+/// give the same bits (tested).
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Isa {
     /// Plain Rust, vectorised as the target allows.
@@ -47,13 +42,13 @@ enum Isa {
     /// AVX2: loads of two components at once, rearranged into lanes by shuffles.
     #[cfg(target_arch = "x86_64")]
     Avx2,
-    /// AVX-512 (F, VL, BW, VBMI2): gathers and compressed stores.
+    /// The AVX2 code built for AVX-512 (F, VL): the same instructions, 32 registers.
     #[cfg(target_arch = "x86_64")]
     Avx512,
 }
 
 impl Isa {
-    /// Every build, fastest first.
+    /// Every build.
     const ALL: [Isa; 1 + 2 * cfg!(target_arch = "x86_64") as usize] = [
         #[cfg(target_arch = "x86_64")]
         Isa::Avx512,
@@ -62,29 +57,19 @@ impl Isa {
         Isa::Portable,
     ];
 
-    /// Whether this CPU runs this build, for a world of `particles`.
-    fn runs(self, particles: usize) -> bool {
+    /// Whether this CPU runs this build.
+    fn runs(self) -> bool {
         #[cfg(target_arch = "x86_64")]
         {
             use std::arch::is_x86_feature_detected as has;
             match self {
                 Isa::Portable => true,
                 Isa::Avx2 => has!("avx2"),
-                Isa::Avx512 => {
-                    particles <= GATHER_MAX_PARTICLES
-                        && has!("avx2")
-                        && has!("avx512f")
-                        && has!("avx512vl")
-                        && has!("avx512bw")
-                        && has!("avx512vbmi2")
-                }
+                Isa::Avx512 => has!("avx2") && has!("avx512f") && has!("avx512vl"),
             }
         }
         #[cfg(not(target_arch = "x86_64"))]
-        {
-            let _ = particles;
-            true
-        }
+        true
     }
 
     /// The name `GRAINBREAK_KERNEL` takes.
@@ -98,28 +83,21 @@ impl Isa {
         }
     }
 
-    /// The build the pair stage uses for a world of `particles`: the first of [`ranking`] that
-    /// runs for it.
-    fn best(particles: usize) -> Isa {
-        let ranking = match ranking() {
-            Ok(r) => r,
+    /// The build the pair stage uses: the first of [`ranking`].
+    fn best() -> Isa {
+        match ranking() {
+            Ok(r) => r[0],
             Err(e) => panic!("{e}"),
-        };
-        ranking
-            .iter()
-            .copied()
-            .find(|isa| isa.runs(particles))
-            .unwrap_or(Isa::Portable)
+        }
     }
 }
 
 /// The builds this CPU runs, in the order the pair stage prefers them; fixed once per process.
 /// `GRAINBREAK_KERNEL` (`avx512`, `avx2`, `portable`) puts the one it names first; otherwise
 /// (or with `auto`) they are ranked by timing each on a small bed of overlapping pairs, a few
-/// milliseconds. Which build is fastest depends on the CPU, not on its features: AVX-512's
-/// gathers are quick on some cores and slow on others (on a Zen 5 core the AVX-512 pair stage
-/// took 1.5 times the AVX2 one's time). Every build gives the same bits, so the choice changes
-/// the speed only.
+/// milliseconds. Which build is fastest depends on the core, not only on its features (on a Zen 5
+/// core an earlier AVX-512 build, which loaded its inputs with gathers, took 1.5 times the AVX2
+/// one's time). Every build gives the same bits, so the choice changes the speed only.
 fn ranking() -> Result<&'static [Isa], String> {
     static RANKING: std::sync::OnceLock<Result<Vec<Isa>, String>> = std::sync::OnceLock::new();
     RANKING
@@ -131,10 +109,7 @@ fn ranking() -> Result<&'static [Isa], String> {
 
 /// [`ranking`] for the value `named` of `GRAINBREAK_KERNEL`.
 fn rank(named: Option<&str>) -> Result<Vec<Isa>, String> {
-    let here: Vec<Isa> = Isa::ALL
-        .into_iter()
-        .filter(|isa| isa.runs(PAIR_CHUNK))
-        .collect();
+    let here: Vec<Isa> = Isa::ALL.into_iter().filter(|isa| isa.runs()).collect();
     let names = || {
         let all: Vec<&str> = here.iter().map(|isa| isa.name()).collect();
         all.join(", ")
@@ -241,10 +216,9 @@ pub fn check_kernel_choice() -> Result<(), String> {
     ranking().map(|_| ())
 }
 
-/// The name of the build the pair stage uses for a world of `particles`: `avx512`, `avx2` or
-/// `portable`.
-pub fn kernel_for(particles: usize) -> &'static str {
-    Isa::best(particles).name()
+/// The name of the build the pair stage uses: `avx512`, `avx2` or `portable`.
+pub fn kernel() -> &'static str {
+    Isa::best().name()
 }
 
 type L = [f64; LANES];
@@ -604,79 +578,6 @@ fn stage_scalar(b: &mut Block, ch: &Chunk, block: &[u16]) {
     }
 }
 
-/// The `f64` indices of the components of `DVec3` elements `i` (eight of them): `3i + c` for
-/// `c` = 0, 1, 2. Exact for at most [`GATHER_MAX_PARTICLES`] elements.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2")]
-#[inline]
-fn component_indices(i: std::arch::x86_64::__m256i) -> [std::arch::x86_64::__m256i; 3] {
-    use std::arch::x86_64::*;
-    let i3 = _mm256_mullo_epi32(i, _mm256_set1_epi32(3));
-    [0, 1, 2].map(|c| _mm256_add_epi32(i3, _mm256_set1_epi32(c)))
-}
-
-/// Eight `f64` of the array at `base`, at indices `idx`.
-///
-/// # Safety
-/// The CPU must support AVX-512F; every index must lie inside the array.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2")]
-#[inline]
-unsafe fn gather(idx: std::arch::x86_64::__m256i, base: *const f64) -> std::arch::x86_64::__m512d {
-    // SAFETY: the caller's contract.
-    unsafe { std::arch::x86_64::_mm512_i32gather_pd::<8>(idx, base.cast()) }
-}
-
-/// [`stage_scalar`] for a full block with AVX-512 gathers: one instruction loads a scalar of
-/// all eight lanes, where the scalar staging takes eight loads and eight stores.
-///
-/// # Safety
-/// The CPU must support AVX-512F, `block` must hold [`LANES`] indices of pairs of `ch`, the
-/// pairs' particles must be in `ch.p` (as every pair of the list is), and `ch.p` must hold at
-/// most [`GATHER_MAX_PARTICLES`].
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2")]
-unsafe fn stage_gather(b: &mut Block, ch: &Chunk, block: &[u16]) {
-    use std::arch::x86_64::*;
-    let p = ch.p;
-    debug_assert_eq!(block.len(), LANES);
-    debug_assert!(block.iter().all(|&k| (k as usize) < ch.i.len()));
-    debug_assert!(p.len() <= GATHER_MAX_PARTICLES);
-    // SAFETY: every index is in bounds (the caller's contract: pair indices are below the
-    // chunk's length, particle indices below the particle count, whose triple fits an i32),
-    // so every gathered address lies inside its array; `b`'s arrays hold LANES f64 each.
-    unsafe {
-        let k = _mm256_cvtepu16_epi32(_mm_loadu_si128(block.as_ptr().cast()));
-        let ia = _mm256_i32gather_epi32::<4>(ch.i.as_ptr().cast(), k);
-        let ib = _mm256_i32gather_epi32::<4>(ch.j.as_ptr().cast(), k);
-        let (a3, b3) = (component_indices(ia), component_indices(ib));
-        let k4 = _mm256_slli_epi32::<2>(k);
-        let put = |dst: &mut L, v: __m512d| _mm512_storeu_pd(dst.as_mut_ptr(), v);
-        let (pos, vel, omega) = (
-            p.pos.as_ptr().cast::<f64>(),
-            p.vel.as_ptr().cast::<f64>(),
-            p.omega.as_ptr().cast::<f64>(),
-        );
-        let spring = ch.spring.as_ptr().cast::<f64>();
-        for c in 0..3 {
-            let o = _mm256_set1_epi32(c as i32);
-            let (ac, bc) = (a3[c], b3[c]);
-            put(&mut b.d[c], _mm512_sub_pd(gather(ac, pos), gather(bc, pos)));
-            put(&mut b.va[c], gather(ac, vel));
-            put(&mut b.vb[c], gather(bc, vel));
-            put(&mut b.oa[c], gather(ac, omega));
-            put(&mut b.ob[c], gather(bc, omega));
-            put(&mut b.shear[c], gather(_mm256_add_epi32(k4, o), spring));
-        }
-        put(&mut b.ra, gather(ia, p.radius.as_ptr()));
-        put(&mut b.rb, gather(ib, p.radius.as_ptr()));
-        put(&mut b.ma, gather(ia, p.inertial_mass.as_ptr()));
-        put(&mut b.mb, gather(ib, p.inertial_mass.as_ptr()));
-        let st = _mm256_add_epi32(k4, _mm256_set1_epi32(3));
-        put(&mut b.st_prev, gather(st, spring));
-    }
-}
-
 /// Components x, y, z of the four `DVec3` at `v[idx]`, one register each (lane `l` from
 /// `idx[l]`): x and y of each element in one 16-byte load, then two unpacks.
 ///
@@ -951,12 +852,14 @@ fn plain_pairs_avx2(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2")]
+#[target_feature(enable = "avx512f,avx512vl,avx2")]
 fn plain_pairs_avx512(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &mut PairTotals) {
-    // SAFETY: this function runs only where the CPU has AVX-512F and the particles are at most
-    // GATHER_MAX_PARTICLES; the body passes full blocks of pairs of `ch`.
-    let stage = |b: &mut Block, ch: &Chunk, block: &[u16]| unsafe { stage_gather(b, ch, block) };
-    plain_pairs_body(ch, idx, law, dt, t, stage, unstage_scalar)
+    // SAFETY: this function runs only where the CPU has AVX-512F and VL (and so AVX2); the body
+    // passes full blocks of pairs of `ch`.
+    let stage = |b: &mut Block, ch: &Chunk, block: &[u16]| unsafe { stage_avx2(b, ch, block) };
+    // SAFETY: as above.
+    let unstage = |b: &Block, ch: &mut Chunk, block: &[u16]| unsafe { unstage_avx2(b, ch, block) };
+    plain_pairs_body(ch, idx, law, dt, t, stage, unstage)
 }
 
 /// Evaluates the plain Hertz–Mindlin pairs `idx` (indices into the chunk, all overlapping,
@@ -969,10 +872,10 @@ pub(super) fn plain_pairs(
     dt: f64,
     t: &mut PairTotals,
 ) {
-    plain_pairs_with(Isa::best(ch.p.len()), ch, idx, law, dt, t)
+    plain_pairs_with(Isa::best(), ch, idx, law, dt, t)
 }
 
-/// [`plain_pairs`] with the build `isa`, which must be one this CPU runs for `ch.p`.
+/// [`plain_pairs`] with the build `isa`, which must be one this CPU runs.
 fn plain_pairs_with(
     isa: Isa,
     ch: &mut Chunk,
@@ -981,14 +884,13 @@ fn plain_pairs_with(
     dt: f64,
     t: &mut PairTotals,
 ) {
-    assert!(isa.runs(ch.p.len()), "{isa:?} does not run here");
+    assert!(isa.runs(), "{isa:?} does not run here");
     match isa {
         Isa::Portable => plain_pairs_body(ch, idx, law, dt, t, stage_scalar, unstage_scalar),
         // SAFETY: the CPU supports AVX2, checked just above.
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => unsafe { plain_pairs_avx2(ch, idx, law, dt, t) },
-        // SAFETY: the CPU supports AVX-512F (and so AVX2), and the gathers' indices fit, both
-        // checked just above.
+        // SAFETY: the CPU supports AVX-512F and VL (and so AVX2), checked just above.
         #[cfg(target_arch = "x86_64")]
         Isa::Avx512 => unsafe { plain_pairs_avx512(ch, idx, law, dt, t) },
     }
@@ -1056,62 +958,6 @@ fn sort_pairs_from(ch: &Chunk, simple: bool, decaying: &[bool], from: usize, s: 
         let bit = 1 << (k % 8);
         s.near[k / 8] = (s.near[k / 8] & !bit) | if near { bit } else { 0 };
     }
-}
-
-/// [`sort_pairs_from`] eight pairs at a time: AVX-512 gathers of the positions and radii, one
-/// comparison for the eight, and compressed stores of the indices into the three lists.
-///
-/// # Safety
-/// The CPU must support AVX-512F, VL, BW and VBMI2; the pairs' particles must be in `ch.p`,
-/// which must hold at most [`GATHER_MAX_PARTICLES`].
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512vbmi2,avx2")]
-unsafe fn sort_pairs_avx512(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut Sorted) {
-    use std::arch::x86_64::*;
-    let p = ch.p;
-    let n = ch.i.len();
-    let full = n - n % GATHER;
-    debug_assert!(decaying.len() >= n && n <= PAIR_CHUNK && p.len() <= GATHER_MAX_PARTICLES);
-    // SAFETY: `k0 + GATHER <= n` for the loads of `i`, `j` and `decaying`; the particle indices
-    // of the pair list are below the particle count, whose triple fits an i32, so every
-    // gathered address lies in its array; each list has room for all `n` indices.
-    unsafe {
-        let pos = p.pos.as_ptr().cast::<f64>();
-        let radius = p.radius.as_ptr();
-        let lane = _mm_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7);
-        for k0 in (0..full).step_by(GATHER) {
-            let ia = _mm256_loadu_si256(ch.i.as_ptr().add(k0).cast());
-            let ib = _mm256_loadu_si256(ch.j.as_ptr().add(k0).cast());
-            let (a3, b3) = (component_indices(ia), component_indices(ib));
-            // (x² + y²) + z², as `DVec3::length_squared`, so the lists are those of the scalar sort.
-            let mut d2 = _mm512_setzero_pd();
-            for c in 0..3 {
-                let d = _mm512_sub_pd(gather(a3[c], pos), gather(b3[c], pos));
-                let dd = _mm512_mul_pd(d, d);
-                d2 = if c == 0 { dd } else { _mm512_add_pd(d2, dd) };
-            }
-            let reach = _mm512_add_pd(gather(ia, radius), gather(ib, radius));
-            let near = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(d2, _mm512_mul_pd(reach, reach));
-            let dec = _mm_loadl_epi64(decaying.as_ptr().add(k0).cast());
-            let easy = if simple {
-                !(_mm_test_epi8_mask(dec, dec) as u8)
-            } else {
-                0
-            };
-            let ks = _mm_add_epi16(_mm_set1_epi16(k0 as i16), lane);
-            let held = ch.held[k0 / 8];
-            s.near[k0 / 8] = near;
-            for (list, mask) in [near & easy, near & !easy, !near & held]
-                .into_iter()
-                .enumerate()
-            {
-                let at = s.lists[list].as_mut_ptr().add(s.len[list]);
-                _mm_mask_compressstoreu_epi16(at.cast(), mask, ks);
-                s.len[list] += mask.count_ones() as usize;
-            }
-        }
-    }
-    sort_pairs_from(ch, simple, decaying, full, s);
 }
 
 /// Shuffle controls that pack the 16-bit lanes of an 8-lane vector picked by a mask (bit `l`
@@ -1201,23 +1047,19 @@ unsafe fn sort_pairs_avx2(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut S
 /// where `simple` (the model is plain Hertz–Mindlin) and the pair is not `decaying` (inside a
 /// reference overlap, by chunk index), other overlapping ones for the scalar law, and the rest.
 pub(super) fn sort_pairs(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut Sorted) {
-    sort_pairs_with(Isa::best(ch.p.len()), ch, simple, decaying, s)
+    sort_pairs_with(Isa::best(), ch, simple, decaying, s)
 }
 
-/// [`sort_pairs`] with the build `isa`, which must be one this CPU runs for `ch.p`.
+/// [`sort_pairs`] with the build `isa`, which must be one this CPU runs.
 fn sort_pairs_with(isa: Isa, ch: &Chunk, simple: bool, decaying: &[bool], s: &mut Sorted) {
-    assert!(isa.runs(ch.p.len()), "{isa:?} does not run here");
+    assert!(isa.runs(), "{isa:?} does not run here");
     s.len = [0; 3];
     match isa {
         Isa::Portable => sort_pairs_from(ch, simple, decaying, 0, s),
-        // SAFETY: the CPU supports AVX2, checked just above; the chunk's pairs are pairs of
-        // its particle set.
+        // SAFETY: the CPU supports AVX2 (both builds need it), checked just above; the chunk's
+        // pairs are pairs of its particle set.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { sort_pairs_avx2(ch, simple, decaying, s) },
-        // SAFETY: the CPU has the features and the gathers' indices fit, checked just above;
-        // the chunk's pairs are pairs of its particle set.
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { sort_pairs_avx512(ch, simple, decaying, s) },
+        Isa::Avx2 | Isa::Avx512 => unsafe { sort_pairs_avx2(ch, simple, decaying, s) },
     }
 }
 
@@ -1312,7 +1154,7 @@ mod tests {
         };
         let dispatched = run(&plain_pairs);
         // Every build this CPU runs gives the same bits as the dispatched one.
-        for isa in Isa::ALL.into_iter().filter(|isa| isa.runs(p.len())) {
+        for isa in Isa::ALL.into_iter().filter(|isa| isa.runs()) {
             let with = |ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt, t: &mut PairTotals| {
                 plain_pairs_with(isa, ch, idx, law, dt, t)
             };
@@ -1361,10 +1203,7 @@ mod tests {
 
     #[test]
     fn the_kernel_named_comes_first_and_a_bad_name_is_refused() {
-        let here: Vec<Isa> = Isa::ALL
-            .into_iter()
-            .filter(|isa| isa.runs(PAIR_CHUNK))
-            .collect();
+        let here: Vec<Isa> = Isa::ALL.into_iter().filter(|isa| isa.runs()).collect();
         for isa in &here {
             let r = rank(Some(isa.name())).expect("a build this CPU runs");
             assert_eq!(r[0], *isa);
@@ -1419,7 +1258,7 @@ mod tests {
                     let (mut fast, mut slow) = (Sorted::default(), Sorted::default());
                     sort_pairs_from(&ch, simple, &decaying, 0, &mut slow);
                     // Every build this CPU runs, the dispatched one last.
-                    for isa in Isa::ALL.into_iter().filter(|isa| isa.runs(p.len())) {
+                    for isa in Isa::ALL.into_iter().filter(|isa| isa.runs()) {
                         sort_pairs_with(isa, &ch, simple, &decaying, &mut fast);
                         assert_eq!(fast.plain(), slow.plain(), "{isa:?}");
                         assert_eq!(fast.special(), slow.special(), "{isa:?}");

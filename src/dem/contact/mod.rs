@@ -13,7 +13,7 @@ use crate::dem::particles::{ParticleHandle, ParticleSet};
 use crate::dem::step::PARTICLE_CHUNK;
 use crate::math::DVec3;
 use lanes::Chunk;
-pub use lanes::{check_kernel_choice, kernel_for};
+pub use lanes::{check_kernel_choice, kernel};
 use law::{ContactForce, ContactHistory, ContactKinematics, ContactLaw};
 use rayon::prelude::*;
 

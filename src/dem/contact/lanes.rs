@@ -8,7 +8,7 @@
 //! compiler turns it into SIMD code. On x86-64 one of three builds is chosen at run time
 //! ([`Isa`]): an AVX2 one that loads and stores the inputs two components at a time and
 //! rearranges them by shuffles, the same code built for AVX-512 (whose 32 vector registers
-//! spare the law most of its spills to the stack), or the portable one.
+//! keep more of the law's values off the stack), or the portable one.
 //! Neither Rust nor LLVM fuses or reorders floating-point operations without being asked, so
 //! every build of the law gives the same bits on every CPU.
 //!
@@ -24,8 +24,6 @@ use crate::math::DVec3;
 /// Pairs evaluated together.
 pub const LANES: usize = 8;
 
-/// The AVX2 code takes a block as two halves of four lanes and packs the indices of eight
-/// pairs with one shuffle.
 // The AVX2 code takes a block as two halves of four lanes and packs the indices of eight pairs
 // with one shuffle.
 const _: () = assert!(

@@ -158,44 +158,14 @@ fn timed_ranking(builds: &[Isa]) -> Vec<Isa> {
             }
         }
     }
-    let n = i.len();
-    let m = crate::dem::materials::Material {
-        youngs_modulus_pa: 7e10,
-        poisson_ratio: 0.3,
-    };
-    let law = ContactLaw::new(&crate::dem::materials::PairParameters::new(
-        crate::dem::materials::ContactModel::HertzMindlin,
-        &m,
-        &m,
-        0.5,
-        0.5,
-        0.0,
-    ));
-    let (mut spring, mut force, mut torque, mut fnm) = (
-        vec![Spring::default(); n],
-        vec![DVec3::ZERO; n],
-        vec![DVec3::ZERO; 2 * n],
-        vec![0.0; n],
-    );
-    let mut held = vec![u8::MAX; n.div_ceil(8)];
+    let law = quartz_law();
+    let mut pairs = OwnedPairs::new(vec![Spring::default(); i.len()]);
     let decaying = [false; PAIR_CHUNK];
     let mut least = vec![f64::INFINITY; builds.len()];
     let mut sorted = Sorted::default();
     for _ in 0..7 {
         for (b, &isa) in builds.iter().enumerate() {
-            let mut ch = Chunk {
-                p: &p,
-                base: 0,
-                i: &i,
-                j: &j,
-                spring: &mut spring,
-                rolling: &mut [],
-                references: &mut [],
-                force: &mut force,
-                torque: &mut torque,
-                normal_force: &mut fnm,
-                held: &mut held,
-            };
+            let mut ch = pairs.chunk(&p, &i, &j);
             let start = std::time::Instant::now();
             sort_pairs_with(isa, &ch, true, &decaying, &mut sorted);
             let plain = sorted.plain().to_vec();
@@ -206,6 +176,65 @@ fn timed_ranking(builds: &[Isa]) -> Vec<Isa> {
     let mut order: Vec<usize> = (0..builds.len()).collect();
     order.sort_by(|&a, &b| least[a].total_cmp(&least[b]));
     order.into_iter().map(|b| builds[b]).collect()
+}
+
+/// The quartz-like Hertz–Mindlin law of [`timed_ranking`] and the tests: E = 70 GPa, ν = 0.3,
+/// friction 0.5, damping ratio 0.5, no rolling resistance.
+fn quartz_law() -> ContactLaw {
+    use crate::dem::materials::{ContactModel, Material, PairParameters};
+    let m = Material {
+        youngs_modulus_pa: 7e10,
+        poisson_ratio: 0.3,
+    };
+    ContactLaw::new(&PairParameters::new(
+        ContactModel::HertzMindlin,
+        &m,
+        &m,
+        0.5,
+        0.5,
+        0.0,
+    ))
+}
+
+/// The per-pair arrays of a chunk made outside a contact set ([`timed_ranking`], the tests):
+/// no rolling springs, no reference overlaps.
+struct OwnedPairs {
+    spring: Vec<Spring>,
+    force: Vec<DVec3>,
+    torque: Vec<DVec3>,
+    normal_force: Vec<f64>,
+    held: Vec<u8>,
+}
+
+impl OwnedPairs {
+    /// Pairs with tangential springs `spring`, no results yet, each of which may hold one.
+    fn new(spring: Vec<Spring>) -> Self {
+        let n = spring.len();
+        OwnedPairs {
+            spring,
+            force: vec![DVec3::ZERO; n],
+            torque: vec![DVec3::ZERO; 2 * n],
+            normal_force: vec![0.0; n],
+            held: vec![u8::MAX; n.div_ceil(8)],
+        }
+    }
+
+    /// The chunk of pairs `i`–`j` of the particles `p`, over these arrays.
+    fn chunk<'a>(&'a mut self, p: &'a ParticleSet, i: &'a [u32], j: &'a [u32]) -> Chunk<'a> {
+        Chunk {
+            p,
+            base: 0,
+            i,
+            j,
+            spring: &mut self.spring,
+            rolling: &mut [],
+            references: &mut [],
+            force: &mut self.force,
+            torque: &mut self.torque,
+            normal_force: &mut self.normal_force,
+            held: &mut self.held,
+        }
+    }
 }
 
 /// Fixes the builds' order for this process; the error says why `GRAINBREAK_KERNEL` is refused
@@ -1065,7 +1094,6 @@ fn sort_pairs_with(isa: Isa, ch: &Chunk, simple: bool, decaying: &[bool], s: &mu
 mod tests {
     use super::*;
     use crate::dem::contact::pair_force;
-    use crate::dem::materials::{ContactModel, Material, PairParameters};
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -1105,18 +1133,7 @@ mod tests {
 
     #[test]
     fn lanes_equal_the_scalar_law_to_the_bit() {
-        let m = Material {
-            youngs_modulus_pa: 7e10,
-            poisson_ratio: 0.3,
-        };
-        let law = ContactLaw::new(&PairParameters::new(
-            ContactModel::HertzMindlin,
-            &m,
-            &m,
-            0.5,
-            0.5,
-            0.0,
-        ));
+        let law = quartz_law();
         let n = 3 * LANES + 5;
         let (mut p, i, j, h0) = pairs(n, 7);
         // One pair of a full block apart (the kernel must clear it, and the vector
@@ -1127,28 +1144,10 @@ mod tests {
         type Kernel<'k> = &'k dyn Fn(&mut Chunk, &[u16], &ContactLaw, f64, &mut PairTotals);
         // Every pair of the set through `kernel`: springs, forces, torques, normal forces, totals.
         let run = |kernel: Kernel| {
-            let (mut spring, mut force, mut torque, mut fnm) = (
-                h0.clone(),
-                vec![DVec3::ZERO; n],
-                vec![DVec3::ZERO; 2 * n],
-                vec![0.0; n],
-            );
+            let mut o = OwnedPairs::new(h0.clone());
             let mut t = PairTotals::default();
-            let mut ch = Chunk {
-                p: &p,
-                base: 0,
-                i: &i,
-                j: &j,
-                spring: &mut spring,
-                rolling: &mut [],
-                references: &mut [],
-                force: &mut force,
-                torque: &mut torque,
-                normal_force: &mut fnm,
-                held: &mut [],
-            };
-            kernel(&mut ch, &idx, &law, 1e-7, &mut t);
-            (spring, force, torque, fnm, t)
+            kernel(&mut o.chunk(&p, &i, &j), &idx, &law, 1e-7, &mut t);
+            (o.spring, o.force, o.torque, o.normal_force, t)
         };
         let dispatched = run(&plain_pairs);
         // Every build this CPU runs gives the same bits as the dispatched one.

@@ -92,8 +92,8 @@ impl Isa {
 
 /// The builds this CPU runs, in the order the pair stage prefers them; fixed once per process.
 /// `GRAINBREAK_KERNEL` (`avx512`, `avx2`, `portable`) puts the one it names first; otherwise
-/// (or with `auto`) they are ranked by timing each on a small bed of overlapping pairs, a few
-/// milliseconds. Which build is fastest depends on the core, not only on its features (on a Zen 5
+/// (or with `auto`) they are ranked by timing each on a small bed of overlapping pairs (about
+/// 15 ms). Which build is fastest depends on the core, not only on its features (on a Zen 5
 /// core an earlier AVX-512 build, which loaded its inputs with gathers, took 1.5 times the AVX2
 /// one's time). Every build gives the same bits, so the choice changes the speed only.
 fn ranking() -> Result<&'static [Isa], String> {
@@ -129,8 +129,9 @@ fn rank(named: Option<&str>) -> Result<Vec<Isa>, String> {
     }
 }
 
-/// `builds` ordered by the least time each took, in seven interleaved rounds, to sort and
-/// evaluate one chunk of pairs of a lattice of overlapping spheres.
+/// `builds` ordered by the least time each took, in fifteen interleaved rounds, to sort and
+/// evaluate one chunk of pairs of a lattice of overlapping spheres four times (about 15 ms in
+/// all on a Zen 5 core).
 fn timed_ranking(builds: &[Isa]) -> Vec<Isa> {
     // 13³ spheres of radius 0.5 mm at 0.99 mm spacing, with their +x, +y, +z neighbours: about
     // 6,000 pairs, of which one chunk is timed; mixed velocities so that some pairs slide.
@@ -163,14 +164,20 @@ fn timed_ranking(builds: &[Isa]) -> Vec<Isa> {
     let decaying = [false; PAIR_CHUNK];
     let mut least = vec![f64::INFINITY; builds.len()];
     let mut sorted = Sorted::default();
-    for _ in 0..7 {
+    // A chunk takes about 40 µs. Round 0 warms the caches and is not counted; each round
+    // times four chunks, so that the least of many rounds is not one lucky chunk.
+    for round in 0..16 {
         for (b, &isa) in builds.iter().enumerate() {
             let mut ch = pairs.chunk(&p, &i, &j);
             let start = std::time::Instant::now();
-            sort_pairs_with(isa, &ch, true, &decaying, &mut sorted);
-            let plain = sorted.plain().to_vec();
-            plain_pairs_with(isa, &mut ch, &plain, &law, 1e-6, &mut PairTotals::default());
-            least[b] = least[b].min(start.elapsed().as_secs_f64());
+            for _ in 0..4 {
+                sort_pairs_with(isa, &ch, true, &decaying, &mut sorted);
+                let plain = sorted.plain().to_vec();
+                plain_pairs_with(isa, &mut ch, &plain, &law, 1e-6, &mut PairTotals::default());
+            }
+            if round > 0 {
+                least[b] = least[b].min(start.elapsed().as_secs_f64());
+            }
         }
     }
     let mut order: Vec<usize> = (0..builds.len()).collect();

@@ -55,6 +55,11 @@ impl Isa {
         Isa::Portable,
     ];
 
+    /// The builds this CPU runs, in the order of [`Isa::ALL`].
+    fn here() -> Vec<Isa> {
+        Isa::ALL.into_iter().filter(|isa| isa.runs()).collect()
+    }
+
     /// Whether this CPU runs this build.
     fn runs(self) -> bool {
         #[cfg(target_arch = "x86_64")]
@@ -107,24 +112,21 @@ fn ranking() -> Result<&'static [Isa], String> {
 
 /// [`ranking`] for the value `named` of `GRAINBREAK_KERNEL`.
 fn rank(named: Option<&str>) -> Result<Vec<Isa>, String> {
-    let here: Vec<Isa> = Isa::ALL.into_iter().filter(|isa| isa.runs()).collect();
-    let names = || {
-        let all: Vec<&str> = here.iter().map(|isa| isa.name()).collect();
-        all.join(", ")
-    };
+    let mut here = Isa::here();
     match named.map(str::trim) {
         None | Some("" | "auto") => Ok(timed_ranking(&here)),
         Some(name) => match here.iter().position(|isa| isa.name() == name) {
             Some(at) => {
-                let mut r = here.clone();
-                let first = r.remove(at);
-                r.insert(0, first);
-                Ok(r)
+                here[..=at].rotate_right(1);
+                Ok(here)
             }
-            None => Err(format!(
-                "GRAINBREAK_KERNEL = {name:?}: expected auto or a build this CPU runs ({})",
-                names()
-            )),
+            None => {
+                let names: Vec<&str> = here.iter().map(|isa| isa.name()).collect();
+                Err(format!(
+                    "GRAINBREAK_KERNEL = {name:?}: expected auto or a build this CPU runs ({})",
+                    names.join(", ")
+                ))
+            }
         },
     }
 }
@@ -137,6 +139,7 @@ fn timed_ranking(builds: &[Isa]) -> Vec<Isa> {
     // 6,000 pairs, of which one chunk is timed; mixed velocities so that some pairs slide.
     let (side, r) = (13usize, 5e-4);
     let mut p = ParticleSet::default();
+    let (mut i, mut j) = (vec![], vec![]);
     for c in 0..side * side * side {
         let at = |d: usize| (d as f64) * 0.99e-3;
         let (x, y, z) = (c % side, c / side % side, c / (side * side));
@@ -144,10 +147,6 @@ fn timed_ranking(builds: &[Isa]) -> Vec<Isa> {
         p.push(DVec3::new(at(x), at(y), at(z)), r, 2650.0);
         p.vel[c] = DVec3::new((0.7 * k).sin(), (1.3 * k).cos(), (0.3 * k).sin()) * 1e-2;
         p.omega[c] = DVec3::new((1.1 * k).cos(), (0.5 * k).sin(), (0.9 * k).cos()) * 10.0;
-    }
-    let (mut i, mut j) = (vec![], vec![]);
-    for c in 0..p.len() {
-        let (x, y, z) = (c % side, c / side % side, c / (side * side));
         for (ok, step) in [
             (x + 1 < side, 1),
             (y + 1 < side, side),
@@ -172,8 +171,8 @@ fn timed_ranking(builds: &[Isa]) -> Vec<Isa> {
             let start = std::time::Instant::now();
             for _ in 0..4 {
                 sort_pairs_with(isa, &ch, true, &decaying, &mut sorted);
-                let plain = sorted.plain().to_vec();
-                plain_pairs_with(isa, &mut ch, &plain, &law, 1e-6, &mut PairTotals::default());
+                let plain = sorted.plain();
+                plain_pairs_with(isa, &mut ch, plain, &law, 1e-6, &mut PairTotals::default());
             }
             if round > 0 {
                 least[b] = least[b].min(start.elapsed().as_secs_f64());
@@ -1158,7 +1157,7 @@ mod tests {
         };
         let dispatched = run(&plain_pairs);
         // Every build this CPU runs gives the same bits as the dispatched one.
-        for isa in Isa::ALL.into_iter().filter(|isa| isa.runs()) {
+        for isa in Isa::here() {
             let with = |ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt, t: &mut PairTotals| {
                 plain_pairs_with(isa, ch, idx, law, dt, t)
             };
@@ -1207,7 +1206,7 @@ mod tests {
 
     #[test]
     fn the_kernel_named_comes_first_and_a_bad_name_is_refused() {
-        let here: Vec<Isa> = Isa::ALL.into_iter().filter(|isa| isa.runs()).collect();
+        let here = Isa::here();
         for isa in &here {
             let r = rank(Some(isa.name())).expect("a build this CPU runs");
             assert_eq!(r[0], *isa);
@@ -1262,7 +1261,7 @@ mod tests {
                     let (mut fast, mut slow) = (Sorted::default(), Sorted::default());
                     sort_pairs_from(&ch, simple, &decaying, 0, &mut slow);
                     // Every build this CPU runs, the dispatched one last.
-                    for isa in Isa::ALL.into_iter().filter(|isa| isa.runs()) {
+                    for isa in Isa::here() {
                         sort_pairs_with(isa, &ch, simple, &decaying, &mut fast);
                         assert_eq!(fast.plain(), slow.plain(), "{isa:?}");
                         assert_eq!(fast.special(), slow.special(), "{isa:?}");

@@ -17,7 +17,7 @@
 
 use super::effective_radius_and_mass;
 use super::law::ContactLaw;
-use super::{PAIR_CHUNK, PairTotals, Reference, Spring};
+use super::{PAIR_CHUNK, PairTotals, Reference, Spring, prefetch};
 use crate::dem::particles::ParticleSet;
 use crate::math::DVec3;
 
@@ -239,6 +239,7 @@ impl OwnedPairs {
             torque: &mut self.torque,
             normal_force: &mut self.normal_force,
             held: &mut self.held,
+            prefetch: false,
         }
     }
 }
@@ -555,6 +556,9 @@ pub(super) struct Chunk<'a> {
     /// Bit `k % 8` of byte `k / 8`: pair `k` may hold a force or a history. Zero only where
     /// the pair is clear, so the pairs apart whose bit is zero need not be cleared again.
     pub held: &'a mut [u8],
+    /// The sort prefetches the data of each pair's second particle (the list is out of the
+    /// cache). Changes the speed only.
+    pub prefetch: bool,
 }
 
 impl Chunk<'_> {
@@ -845,6 +849,10 @@ fn plain_pairs_body(
         dt,
     };
     let mut b = Block::default();
+    // The sums in locals, kept in registers: stored to `t` at every pair they were, and where a
+    // load of the block's lanes lay 4 KiB from `t` it waited on those stores (the pair stage
+    // of the same code took 15 % longer or not, depending on where the stack frames fell).
+    let mut sum = *t;
     for block in idx.chunks(LANES) {
         // A last partial block takes the scalar copies.
         let full = block.len() == LANES;
@@ -862,15 +870,16 @@ fn plain_pairs_body(
         for l in 0..block.len() {
             let touching = b.normal_force[l] > 0.0 || lane3(&b.force, l) != [0.0; 3];
             if b.valid[l] && touching {
-                t.touching += 1;
-                t.elastic_j += b.elastic[l];
-                t.friction_j += b.friction[l];
-                t.viscous_j += b.viscous[l];
-                t.stiffening_j += b.stiffening[l];
-                t.force_sum_n += b.force_len[l];
+                sum.touching += 1;
+                sum.elastic_j += b.elastic[l];
+                sum.friction_j += b.friction[l];
+                sum.viscous_j += b.viscous[l];
+                sum.stiffening_j += b.stiffening[l];
+                sum.force_sum_n += b.force_len[l];
             }
         }
     }
+    *t = sum;
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -1014,6 +1023,11 @@ const COMPRESS_U16: [[u8; 16]; 256] = {
     t
 };
 
+/// Pairs ahead of the AVX2 sort whose second particle's data it fetches into the cache where
+/// [`Chunk::prefetch`] says so. On 1,000,000 grains this took the pair stage from 30.3 to 23.0 s
+/// per 200 steps on the Zen 5 host (docs/performance.md).
+const SORT_AHEAD: usize = 128;
+
 /// [`sort_pairs_from`] eight pairs at a time with AVX2: positions and radii loaded four lanes
 /// at a time ([`columns4`], [`scalars4`]), one comparison per four, and the indices packed
 /// into the three lists by a shuffle from [`COMPRESS_U16`].
@@ -1022,7 +1036,12 @@ const COMPRESS_U16: [[u8; 16]; 256] = {
 /// The CPU must support AVX2; the pairs' particles must be in `ch.p`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn sort_pairs_avx2(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut Sorted) {
+unsafe fn sort_pairs_avx2<const PREFETCH: bool>(
+    ch: &Chunk,
+    simple: bool,
+    decaying: &[bool],
+    s: &mut Sorted,
+) {
     use std::arch::x86_64::*;
     let p = ch.p;
     let n = ch.i.len();
@@ -1036,6 +1055,17 @@ unsafe fn sort_pairs_avx2(ch: &Chunk, simple: bool, decaying: &[bool], s: &mut S
         let lane = _mm_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7);
         for k0 in (0..full).step_by(LANES) {
             let mut near = 0u32;
+            // The second particles of the pairs ahead, scattered in memory where the first
+            // ones are in order: their data are fetched for this sort and for the staging.
+            let ahead = ch.j.get(k0 + SORT_AHEAD..k0 + SORT_AHEAD + LANES);
+            for &b in ahead.filter(|_| PREFETCH).unwrap_or_default() {
+                let b = b as usize;
+                prefetch(&p.pos, b);
+                prefetch(&p.radius, b);
+                prefetch(&p.vel, b);
+                prefetch(&p.omega, b);
+                prefetch(&p.inertial_mass, b);
+            }
             for h in (0..LANES).step_by(4) {
                 let ia: [usize; 4] = std::array::from_fn(|l| ch.i[k0 + h + l] as usize);
                 let ib: [usize; 4] = std::array::from_fn(|l| ch.j[k0 + h + l] as usize);
@@ -1089,10 +1119,16 @@ fn sort_pairs_with(isa: Isa, ch: &Chunk, simple: bool, decaying: &[bool], s: &mu
     s.len = [0; 3];
     match isa {
         Isa::Portable => sort_pairs_from(ch, simple, decaying, 0, s),
+        // A build of its own with the prefetches, so that the other keeps its code.
         // SAFETY: the CPU supports AVX2 (both builds need it), checked just above; the chunk's
         // pairs are pairs of its particle set.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 | Isa::Avx512 => unsafe { sort_pairs_avx2(ch, simple, decaying, s) },
+        Isa::Avx2 | Isa::Avx512 if ch.prefetch => unsafe {
+            sort_pairs_avx2::<true>(ch, simple, decaying, s)
+        },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 | Isa::Avx512 => unsafe { sort_pairs_avx2::<false>(ch, simple, decaying, s) },
     }
 }
 
@@ -1257,6 +1293,7 @@ mod tests {
                         torque: &mut [],
                         normal_force: &mut [],
                         held: &mut held,
+                        prefetch: pattern == u8::MAX,
                     };
                     let (mut fast, mut slow) = (Sorted::default(), Sorted::default());
                     sort_pairs_from(&ch, simple, &decaying, 0, &mut slow);

@@ -20,6 +20,33 @@ use rayon::prelude::*;
 /// Pairs per parallel work unit of the force stage; fixed so sums never depend on threads.
 pub const PAIR_CHUNK: usize = 2048;
 
+/// Bytes stored per candidate pair: its particles (8), spring (32), force (24), two torques
+/// (48) and normal force (8).
+const PAIR_BYTES: usize = 120;
+/// Pair lists larger than this are taken as out of the cache: the pair stage prefetches the
+/// data of each pair's second particle, and the gather the results of the pairs of the
+/// particles [`GATHER_AHEAD`] ahead of it. Smaller lists stay in the cache from stage to stage,
+/// and there the prefetches only cost instructions. On the Zen 5 host (2 MiB L2, 32 MiB L3)
+/// those of the gather made it 30 % slower on 10,000 grains (35,000 pairs, 4 MB), while both
+/// made the 40,000- (17 MB) and 90,000-grain beds (36 MB) faster (docs/performance.md).
+const PREFETCH_MIN_BYTES: usize = 8 << 20;
+/// How many particles ahead the gather prefetches the pair results.
+const GATHER_AHEAD: usize = 4;
+
+/// Asks the core to fetch `v[k]`'s cache line into the first-level cache (a hint: never
+/// faults, does nothing where there is no such instruction or `k` is past the end).
+#[inline(always)]
+pub(crate) fn prefetch<T>(v: &[T], k: usize) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch reads nothing the program sees and never faults, whatever the address.
+    unsafe {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        _mm_prefetch::<_MM_HINT_T0>(v.as_ptr().wrapping_add(k).cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (v, k);
+}
+
 /// Sums over the pairs of one step (elastic energy is a state, dissipations are increments).
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PairTotals {
@@ -358,6 +385,12 @@ impl ContactSet {
         self.reference_pos.clear();
     }
 
+    /// True when the pair list is too large to stay in the cache between the stages of a step
+    /// ([`PREFETCH_MIN_BYTES`]).
+    fn out_of_cache(&self) -> bool {
+        self.len() * PAIR_BYTES > PREFETCH_MIN_BYTES
+    }
+
     /// Number of candidate pairs.
     pub fn len(&self) -> usize {
         self.i.len()
@@ -418,6 +451,7 @@ impl ContactSet {
         if self.held.len() != np.div_ceil(8) {
             self.held = vec![u8::MAX; np.div_ceil(8)];
         }
+        let prefetch = self.out_of_cache();
         // Each chunk's reference overlaps, as disjoint mutable slices.
         let mut refs: Vec<&mut [Reference]> = Vec::with_capacity(self.totals.len());
         let mut rest = self.references.as_mut_slice();
@@ -463,6 +497,7 @@ impl ContactSet {
                     torque,
                     normal_force: fnm,
                     held,
+                    prefetch,
                 };
                 *tot = force_chunk(&mut ch, &law, dt, reference_force_cap);
             },
@@ -484,6 +519,20 @@ impl ContactSet {
             self.adjacency_start[k] as usize,
             self.adjacency_start[k + 1] as usize,
         );
+        // Where the results no longer stay in the cache from the pair stage, those of the
+        // pairs of a particle a few ahead are fetched now: the entries where that particle is
+        // the second of its pair point back into the results of other particles' pairs, far
+        // away in memory for some.
+        if self.out_of_cache() {
+            let ahead = self
+                .adjacency_start
+                .get(k + GATHER_AHEAD..k + GATHER_AHEAD + 2);
+            let entries = ahead.and_then(|w| self.adjacency.get(w[0] as usize..w[1] as usize));
+            for &e in entries.unwrap_or_default() {
+                prefetch(force, (e >> 1) as usize);
+                prefetch(torque, e as usize);
+            }
+        }
         let mut f = DVec3::ZERO;
         let mut t = DVec3::ZERO;
         for &e in &self.adjacency[a..b] {

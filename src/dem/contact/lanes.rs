@@ -849,9 +849,10 @@ fn plain_pairs_body(
         dt,
     };
     let mut b = Block::default();
-    // The sums in locals, kept in registers: stored to `t` at every pair they were, and where a
-    // load of the block's lanes lay 4 KiB from `t` it waited on those stores (the pair stage
-    // of the same code took 15 % longer or not, depending on where the stack frames fell).
+    // The sums in locals, kept in registers. Stored to `t` at every pair, as they were, they
+    // made some builds of this same code take 15–20 % longer in the pair stage, with the
+    // samples on the add after the store: likely a load of the block's lanes 4 KiB from `t`
+    // waiting on those stores, depending on where the stack frames fell.
     let mut sum = *t;
     for block in idx.chunks(LANES) {
         // A last partial block takes the scalar copies.

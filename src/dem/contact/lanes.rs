@@ -1120,16 +1120,17 @@ fn sort_pairs_with(isa: Isa, ch: &Chunk, simple: bool, decaying: &[bool], s: &mu
     s.len = [0; 3];
     match isa {
         Isa::Portable => sort_pairs_from(ch, simple, decaying, 0, s),
-        // A build of its own with the prefetches, so that the other keeps its code.
         // SAFETY: the CPU supports AVX2 (both builds need it), checked just above; the chunk's
-        // pairs are pairs of its particle set.
+        // pairs are pairs of its particle set. The prefetching sort is a build of its own, so
+        // that the other keeps its code.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 | Isa::Avx512 if ch.prefetch => unsafe {
-            sort_pairs_avx2::<true>(ch, simple, decaying, s)
+        Isa::Avx2 | Isa::Avx512 => unsafe {
+            if ch.prefetch {
+                sort_pairs_avx2::<true>(ch, simple, decaying, s)
+            } else {
+                sort_pairs_avx2::<false>(ch, simple, decaying, s)
+            }
         },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 | Isa::Avx512 => unsafe { sort_pairs_avx2::<false>(ch, simple, decaying, s) },
     }
 }
 

@@ -20,9 +20,10 @@ use rayon::prelude::*;
 /// Pairs per parallel work unit of the force stage; fixed so sums never depend on threads.
 pub const PAIR_CHUNK: usize = 2048;
 
-/// Bytes stored per candidate pair: its particles (8), spring (32), force (24), two torques
-/// (48) and normal force (8).
-const PAIR_BYTES: usize = 120;
+/// Bytes stored per candidate pair: its two particle indices, spring, force, two torques and
+/// normal force (120 bytes).
+const PAIR_BYTES: usize =
+    2 * size_of::<u32>() + size_of::<Spring>() + 3 * size_of::<DVec3>() + size_of::<f64>();
 /// Pair lists larger than this are taken as out of the cache: the pair stage prefetches the
 /// data of each pair's second particle, and the gather the results of the pairs of the
 /// particles [`GATHER_AHEAD`] ahead of it. Smaller lists stay in the cache from stage to stage,

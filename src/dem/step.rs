@@ -212,10 +212,20 @@ impl GatherContext<'_> {
         // |net force|² of each particle: their roots are taken after the loop, where they are
         // independent (in the loop each waited for its particle's whole sum).
         let mut net2 = [0.0; PARTICLE_CHUNK];
-        for k in 0..force.len() {
-            let i = c * PARTICLE_CHUNK + k;
-            let (mut f, mut t) = self.contacts.gather(i);
-            let (x, r, v, om, mi) = (p.pos[i], p.radius[i], vel[k], omega[k], p.inertial_mass[i]);
+        let (first, n) = (c * PARTICLE_CHUNK, force.len());
+        // The pair sums first, in a loop of their own, then everything else per particle.
+        self.contacts.gather_into(first, force, torque);
+        let (pos, radius) = (&p.pos[first..first + n], &p.radius[first..first + n]);
+        let (mass, inertial_mass) = (
+            &p.mass[first..first + n],
+            &p.inertial_mass[first..first + n],
+        );
+        let inertia = &p.inertia[first..first + n];
+        let (vel, omega, torque) = (&mut vel[..n], &mut omega[..n], &mut torque[..n]);
+        for k in 0..n {
+            let i = first + k;
+            let (mut f, mut t) = (force[k], torque[k]);
+            let (x, r, v, om, mi) = (pos[k], radius[k], vel[k], omega[k], inertial_mass[k]);
             // The walls this particle may touch (most particles none), in wall order.
             while let Some(&(_, wi)) = candidates.get(cand).filter(|e| e.0 as usize == i) {
                 cand += 1;
@@ -262,7 +272,7 @@ impl GatherContext<'_> {
                 s.wall_stiffening += cf.stiffening_work;
                 s.wall_force_sum += cf.force.length();
             }
-            let fg = self.gravity * p.mass[i];
+            let fg = self.gravity * mass[k];
             f += fg;
             s.gravity_power += fg.dot(v);
             net2[k] = f.length_squared();
@@ -278,10 +288,10 @@ impl GatherContext<'_> {
             if self.dt > 0.0 {
                 let h = 0.5 * self.dt;
                 vel[k] += f * (h / mi);
-                omega[k] += t * (h / p.inertia[i]);
+                omega[k] += t * (h / inertia[k]);
             }
         }
-        let net = &mut net2[..force.len()];
+        let net = &mut net2[..n];
         // Vectorised roots, then the sum in particle order.
         net.iter_mut().for_each(|f2| *f2 = f2.sqrt());
         s.net_force_sum = net.iter().fold(0.0, |sum, f| sum + f);

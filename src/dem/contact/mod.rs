@@ -173,15 +173,20 @@ pub struct ContactSet {
     pub torque: Vec<DVec3>,
     /// Normal force magnitude in the last step, N (0 when not touching).
     pub normal_force: Vec<f64>,
-    /// Per particle: start of its entries in `adjacency` (CSR, length N+1).
-    adjacency_start: Vec<u32>,
-    /// Per particle, `2 × pair + side` of its pairs in pair order, `side` 1 where it is `j`.
-    adjacency: Vec<u32>,
-    /// A bound that every entry of `adjacency` is below: twice the pair count, set by a
-    /// rebuild, or by a scan at the first pair stage of a list read from a checkpoint (`None`
-    /// until then). The gather reads the pair results within it without bounds checks.
+    /// Per particle `k`: the pairs `first_start[k]..first_start[k + 1]` are those with
+    /// `i == k` (the list is sorted by `(i, j)`; length N+1).
+    first_start: Vec<u32>,
+    /// Per particle: start of its entries in `second` (CSR, length N+1).
+    second_start: Vec<u32>,
+    /// Per particle, the pairs where it is `j`, in pair order. As `i < j`, they all come before
+    /// its pairs as `i` in pair order.
+    second: Vec<u32>,
+    /// The pair count, once the index (`first_start`, `second_start`, `second`) is known to
+    /// match `i` and `j`: set by a rebuild, or by a check at the first pair stage of a list read
+    /// from a checkpoint (`None` until then). The gather reads the pair results of `second`'s
+    /// entries without bounds checks.
     #[serde(skip)]
-    adjacency_bound: Option<usize>,
+    index_checked: Option<usize>,
     /// Positions at the last rebuild, m.
     pub reference_pos: Vec<DVec3>,
     /// Verlet skin, m.
@@ -276,8 +281,9 @@ impl ContactSet {
         for v in [
             &mut self.i,
             &mut self.j,
-            &mut self.adjacency,
-            &mut self.adjacency_start,
+            &mut self.first_start,
+            &mut self.second_start,
+            &mut self.second,
         ] {
             *v = Vec::new();
         }
@@ -289,6 +295,7 @@ impl ContactSet {
         self.normal_force = Vec::new();
 
         let pairs = detection::find_pairs(&particles.pos, &particles.radius, self.skin);
+        debug_assert!(pairs.is_sorted(), "the index needs pairs sorted by (i, j)");
         let ids = &particles.id;
         let key = |&(a, b): &(u32, u32)| {
             let (ia, ib) = (ids[a as usize], ids[b as usize]);
@@ -340,27 +347,9 @@ impl ContactSet {
         self.torque = vec![DVec3::ZERO; 2 * np];
         self.normal_force = vec![0.0; np];
 
-        let n = particles.len();
-        let mut start = vec![0u32; n + 1];
-        for (&a, &b) in self.i.iter().zip(&self.j) {
-            start[a as usize + 1] += 1;
-            start[b as usize + 1] += 1;
-        }
-        for k in 0..n {
-            start[k + 1] += start[k];
-        }
-        let mut fill = start.clone();
-        assert!(np < 1 << 31, "too many pairs for the adjacency encoding");
-        let mut adj = vec![0u32; 2 * np];
-        for (p, (&a, &b)) in self.i.iter().zip(&self.j).enumerate() {
-            adj[fill[a as usize] as usize] = 2 * p as u32;
-            fill[a as usize] += 1;
-            adj[fill[b as usize] as usize] = 2 * p as u32 + 1;
-            fill[b as usize] += 1;
-        }
-        self.adjacency_start = start;
-        self.adjacency = adj;
-        self.adjacency_bound = Some(2 * np);
+        (self.first_start, self.second_start, self.second) =
+            pair_index(&self.i, &self.j, particles.len());
+        self.index_checked = Some(np);
         self.reference_pos = particles.pos.clone();
         self.totals = vec![PairTotals::default(); np.div_ceil(PAIR_CHUNK)];
         self.held = vec![u8::MAX; np.div_ceil(8)];
@@ -440,14 +429,28 @@ impl ContactSet {
             self.rolling = vec![DVec3::ZERO; np];
         }
         let with_rolling = !self.rolling.is_empty();
-        if self.adjacency_bound.is_none() {
-            let entries = 2 * np;
+        if self.index_checked.is_none() {
+            // A list read from a checkpoint: its pairs must be sorted, name particles that
+            // exist, and match its index (which the gather trusts).
+            let n = p.len();
+            let pairs_ok = self.i.len() == self.j.len()
+                && self.i.is_sorted()
+                && self
+                    .i
+                    .iter()
+                    .zip(&self.j)
+                    .all(|(&a, &b)| a < b && (b as usize) < n);
+            let index_ok = pairs_ok && {
+                let (first_start, second_start, second) = pair_index(&self.i, &self.j, n);
+                first_start == self.first_start
+                    && second_start == self.second_start
+                    && second == self.second
+            };
             assert!(
-                self.adjacency.len() == entries
-                    && self.adjacency.iter().all(|&e| (e as usize) < entries),
-                "corrupt contact list: an adjacency entry names no pair"
+                index_ok,
+                "corrupt contact list: its pair index does not match its pairs"
             );
-            self.adjacency_bound = Some(entries);
+            self.index_checked = Some(np);
         }
         if self.held.len() != np.div_ceil(8) {
             self.held = vec![u8::MAX; np.div_ceil(8)];
@@ -508,63 +511,121 @@ impl ContactSet {
         sum
     }
 
-    /// Sums the pair forces and torques acting on particle `k`, in pair order.
+    /// Sums the pair forces (N) and torques (N m) acting on particle `k`, in pair order.
     ///
     /// # Panics
     /// If the list was not checked by a pair stage since it was read from a checkpoint.
     #[inline]
     pub fn gather(&self, k: usize) -> (DVec3, DVec3) {
-        let bound = self.adjacency_bound.expect("a pair stage must run first");
-        let (force, torque) = (&self.force[..bound / 2], &self.torque[..bound]);
-        let (a, b) = (
-            self.adjacency_start[k] as usize,
-            self.adjacency_start[k + 1] as usize,
-        );
+        let np = self.index_checked.expect("a pair stage must run first");
+        self.sum_of(k, &self.force[..np], &self.torque[..2 * np])
+    }
+
+    /// [`ContactSet::gather`] of the particles `first..first + force.len()`, written to `force`
+    /// and `torque`.
+    ///
+    /// # Panics
+    /// As [`ContactSet::gather`], or if `torque` is shorter than `force`.
+    pub fn gather_into(&self, first: usize, force: &mut [DVec3], torque: &mut [DVec3]) {
+        let np = self.index_checked.expect("a pair stage must run first");
+        let (pf, pt) = (&self.force[..np], &self.torque[..2 * np]);
         // Where the results no longer stay in the cache from the pair stage, those of the
-        // pairs of a particle a few ahead are fetched now: the entries where that particle is
-        // the second of its pair point back into the results of other particles' pairs, far
-        // away in memory for some.
-        if self.out_of_cache() {
-            let ahead = self
-                .adjacency_start
-                .get(k + GATHER_AHEAD..k + GATHER_AHEAD + 2);
-            let entries = ahead.and_then(|w| self.adjacency.get(w[0] as usize..w[1] as usize));
-            for &e in entries.unwrap_or_default() {
-                prefetch(force, (e >> 1) as usize);
-                prefetch(torque, e as usize);
+        // pairs of a particle a few ahead are fetched now: where that particle is the second
+        // of its pair, they lie among the results of other particles' pairs, far away in
+        // memory for some. Its pairs as the first particle are contiguous.
+        let ahead = self.out_of_cache();
+        let torque = &mut torque[..force.len()];
+        for (k, (f, t)) in (first..).zip(force.iter_mut().zip(torque)) {
+            if ahead {
+                let w = self
+                    .second_start
+                    .get(k + GATHER_AHEAD..k + GATHER_AHEAD + 2);
+                let later = w.and_then(|w| self.second.get(w[0] as usize..w[1] as usize));
+                for &p in later.unwrap_or_default() {
+                    prefetch(pf, p as usize);
+                    prefetch(pt, 2 * p as usize + 1);
+                }
             }
+            (*f, *t) = self.sum_of(k, pf, pt);
         }
+    }
+
+    /// The sums of [`ContactSet::gather`], from the pair results `force` and `torque` cut to
+    /// the pair count.
+    #[inline(always)]
+    fn sum_of(&self, k: usize, force: &[DVec3], torque: &[DVec3]) -> (DVec3, DVec3) {
         let mut f = DVec3::ZERO;
         let mut t = DVec3::ZERO;
-        for &e in &self.adjacency[a..b] {
-            // The force acts on `i` and its opposite on `j`: × ±1 is exact, so this is the
-            // same sum as a branch on the side, without the mispredictions.
-            let sign = 1.0 - 2.0 * (e & 1) as f64;
-            // SAFETY: every entry is below `bound` (`adjacency_bound`), the length of the
-            // slice `torque`, and so its half below `bound / 2`, that of `force` (`bound` is
-            // even).
-            let (fe, te) = unsafe {
-                (
-                    *force.get_unchecked((e >> 1) as usize),
-                    *torque.get_unchecked(e as usize),
-                )
-            };
-            f += fe * sign;
-            t += te;
+        // First the pairs where `k` is `j`: they come first in pair order. The force on `j` is
+        // the opposite of the pair's; `f − F` is `f + (−F)` to the bit.
+        let (a, b) = (
+            self.second_start[k] as usize,
+            self.second_start[k + 1] as usize,
+        );
+        for &p in &self.second[a..b] {
+            let p = p as usize;
+            // SAFETY: every entry of `second` is a pair index below the pair count
+            // (`index_checked`), the length of `force`, and `torque` holds two per pair.
+            let (fp, tp) = unsafe { (*force.get_unchecked(p), *torque.get_unchecked(2 * p + 1)) };
+            f -= fp;
+            t += tp;
+        }
+        // Then its pairs as `i`: one run of the list.
+        let (a, b) = (
+            self.first_start[k] as usize,
+            self.first_start[k + 1] as usize,
+        );
+        let (fs, ts) = (&force[a..b], &torque[2 * a..2 * b]);
+        for q in 0..fs.len() {
+            f += fs[q];
+            t += ts[2 * q];
         }
         (f, t)
     }
 
-    /// Pair indices touching particle `k`, with `true` where `k` is the pair's second particle.
+    /// Pair indices touching particle `k` in pair order, with `true` where `k` is the pair's
+    /// second particle.
     pub fn pairs_of(&self, k: usize) -> impl Iterator<Item = (usize, bool)> + '_ {
         let (a, b) = (
-            self.adjacency_start[k] as usize,
-            self.adjacency_start[k + 1] as usize,
+            self.second_start[k] as usize,
+            self.second_start[k + 1] as usize,
         );
-        self.adjacency[a..b]
+        let (c, d) = (
+            self.first_start[k] as usize,
+            self.first_start[k + 1] as usize,
+        );
+        self.second[a..b]
             .iter()
-            .map(|&e| ((e >> 1) as usize, e & 1 != 0))
+            .map(|&p| (p as usize, true))
+            .chain((c..d).map(|p| (p, false)))
     }
+}
+
+/// The index of a pair list sorted by `(i, j)`, `i < j < n`: per particle the start of its
+/// pairs as `i` (length `n + 1`), the start of its entries as `j` (length `n + 1`), and those
+/// entries (pair indices, in pair order).
+fn pair_index(i: &[u32], j: &[u32], n: usize) -> (Vec<u32>, Vec<u32>, Vec<u32>) {
+    assert!(
+        i.len() < u32::MAX as usize,
+        "too many pairs for a u32 index"
+    );
+    let mut first_start = vec![0u32; n + 1];
+    let mut second_start = vec![0u32; n + 1];
+    for (&a, &b) in i.iter().zip(j) {
+        first_start[a as usize + 1] += 1;
+        second_start[b as usize + 1] += 1;
+    }
+    for k in 0..n {
+        first_start[k + 1] += first_start[k];
+        second_start[k + 1] += second_start[k];
+    }
+    let mut fill = second_start.clone();
+    let mut second = vec![0u32; j.len()];
+    for (p, &b) in j.iter().enumerate() {
+        second[fill[b as usize] as usize] = p as u32;
+        fill[b as usize] += 1;
+    }
+    (first_start, second_start, second)
 }
 
 /// The pair stage on one chunk: sorts its pairs into apart, plain (evaluated by the lane

@@ -246,23 +246,70 @@ fn decay_reference_overlap(
     k: &ContactKinematics,
     h: &mut ContactHistory,
 ) -> f64 {
-    let mut new_ref = (h.delta_ref - h.delta_ref_step).max(0.0);
+    let target = (h.delta_ref - h.delta_ref_step).max(0.0);
+    let mut new_ref = target;
     // The decay waits while it would push harder than the cap: fragments held by their
     // neighbours then press on them no harder than their parent was pressed, instead of
     // building a huge, stiff overlap that no global time step integrates stably.
     if h.capped && k.reference_force_cap > 0.0 {
-        new_ref = new_ref
-            .max(k.overlap - overlap_at_force(p, k.r_eff, k.reference_force_cap))
-            .min(h.delta_ref);
+        new_ref = capped_decay_without_power(p, k, h.delta_ref, target).unwrap_or_else(|| {
+            target
+                .max(k.overlap - overlap_at_force(p, k.r_eff, k.reference_force_cap))
+                .min(h.delta_ref)
+        });
     }
-    let work = normal_energy(p, k.r_eff, k.overlap - new_ref)
-        - normal_energy(p, k.r_eff, k.overlap - h.delta_ref);
+    // A decay that waits (most steps of a capped one) releases nothing: `U(x) − U(x)` is 0 to
+    // the bit, so the two powers are left out.
+    let work = if new_ref == h.delta_ref && k.overlap.is_finite() {
+        0.0
+    } else {
+        normal_energy(p, k.r_eff, k.overlap - new_ref)
+            - normal_energy(p, k.r_eff, k.overlap - h.delta_ref)
+    };
     h.delta_ref = new_ref;
     if new_ref == 0.0 {
         h.delta_ref_step = 0.0;
         h.capped = false;
     }
     work
+}
+
+/// Relative margin of [`capped_decay_without_power`]'s tests: far above the error of its
+/// `x √x` (a few ulp) and of the library's `powf` (under 1 ulp in glibc), far below any change
+/// of the state that matters.
+const CAP_TEST_MARGIN: f64 = 1e-12;
+
+/// The capped decay's new reference overlap (m), `max(target, δ − δ_cap).min(δ_ref)` with
+/// `δ_cap` the Hertz overlap at the cap ([`overlap_at_force`], a power `2/3`), where the
+/// answer is certain without that power, else `None`. `δ_cap = q^{2/3}` with `q` the quotient
+/// [`overlap_at_force`] takes to the power, so comparing `x^{3/2} = x √x` with `q` tells on
+/// which side of `δ_cap` an overlap `x` lies. With a margin the answer is the same to the bit:
+/// - the decay waits when the force on the present effective overlap is already past the cap
+///   (`δ − δ_ref ≥ δ_cap`): `δ_ref` stays;
+/// - it runs freely when the force on the next one stays under it (`δ − target ≤ δ_cap`).
+///
+/// Most steps of a capped decay are one of the two (70 % wait in the default run).
+#[inline]
+fn capped_decay_without_power(
+    p: &PairParameters,
+    k: &ContactKinematics,
+    delta_ref: f64,
+    target: f64,
+) -> Option<f64> {
+    if !matches!(p.model, ContactModel::HertzMindlin) {
+        return None;
+    }
+    // The same quotient as in `overlap_at_force`, to the bit.
+    let q = k.reference_force_cap / (4.0 / 3.0 * p.e_star * k.r_eff.sqrt());
+    let x_wait = k.overlap - delta_ref;
+    if x_wait > 0.0 && x_wait * x_wait.sqrt() > q * (1.0 + CAP_TEST_MARGIN) {
+        return Some(delta_ref);
+    }
+    let x_free = k.overlap - target;
+    if x_free <= 0.0 || x_free * x_free.sqrt() < q * (1.0 - CAP_TEST_MARGIN) {
+        return Some(target.min(delta_ref));
+    }
+    None
 }
 
 /// Rolling resistance (Ai et al. 2011, model C without its dashpot): advances the spring torque
@@ -365,6 +412,76 @@ mod tests {
         h.delta_ref = 0.5e-6;
         let f = contact_force(&p, &kin(1e-6, DVec3::ZERO), &mut h, 1e-6);
         assert!((f.normal_force - 1e5 * 0.5e-6).abs() < 1e-12);
+    }
+
+    /// The decay as written before [`capped_decay_without_power`]: three powers every step.
+    fn decay_with_powers(p: &PairParameters, k: &ContactKinematics, h: &mut ContactHistory) -> f64 {
+        let mut new_ref = (h.delta_ref - h.delta_ref_step).max(0.0);
+        if h.capped && k.reference_force_cap > 0.0 {
+            new_ref = new_ref
+                .max(k.overlap - overlap_at_force(p, k.r_eff, k.reference_force_cap))
+                .min(h.delta_ref);
+        }
+        let work = normal_energy(p, k.r_eff, k.overlap - new_ref)
+            - normal_energy(p, k.r_eff, k.overlap - h.delta_ref);
+        h.delta_ref = new_ref;
+        if new_ref == 0.0 {
+            h.delta_ref_step = 0.0;
+            h.capped = false;
+        }
+        work
+    }
+
+    #[test]
+    fn capped_decay_without_powers_gives_the_same_bits() {
+        use rand::{RngExt, SeedableRng};
+        let p = params(ContactModel::HertzMindlin, 0.5, 0.5);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut shortcut = 0;
+        let n = 200_000;
+        for case in 0..n {
+            let mut k = kin(0.0, DVec3::ZERO);
+            k.r_eff = 10f64.powf(rng.random_range(-5.0..-3.0));
+            k.reference_force_cap = 10f64.powf(rng.random_range(-3.0..2.0));
+            let cap_overlap = overlap_at_force(&p, k.r_eff, k.reference_force_cap);
+            let delta_ref = cap_overlap * 10f64.powf(rng.random_range(-2.0..2.0));
+            let h0 = ContactHistory {
+                delta_ref,
+                delta_ref_step: delta_ref * rng.random_range(0.0..0.01),
+                capped: true,
+                ..Default::default()
+            };
+            let target = (h0.delta_ref - h0.delta_ref_step).max(0.0);
+            // Overlaps on both sides of each boundary of the tests, down to a few ulp from it.
+            let edge = [delta_ref, target][case % 2] + cap_overlap;
+            let rel = match case % 4 {
+                0 | 1 => rng.random_range(-1e-2..1e-2),
+                2 => rng.random_range(-1e-11..1e-11),
+                _ => rng.random_range(-8.0..8.0) * f64::EPSILON,
+            };
+            k.overlap = if case % 97 == 0 {
+                rng.random_range(0.0..2.0) * target
+            } else {
+                edge * (1.0 + rel)
+            };
+            let (mut a, mut b) = (h0, h0);
+            let work = decay_reference_overlap(&p, &k, &mut a);
+            let expect = decay_with_powers(&p, &k, &mut b);
+            assert_eq!(
+                work.to_bits(),
+                expect.to_bits(),
+                "work, case {case}: {k:?} {h0:?}"
+            );
+            let bits =
+                |h: &ContactHistory| (h.delta_ref.to_bits(), h.delta_ref_step.to_bits(), h.capped);
+            assert_eq!(bits(&a), bits(&b), "history, case {case}: {k:?} {h0:?}");
+            shortcut += capped_decay_without_power(&p, &k, h0.delta_ref, target).is_some() as usize;
+        }
+        // Most cases away from the boundaries take the shortcut; those within 1e-11 do not.
+        assert!(
+            shortcut > n * 45 / 100 && shortcut < n * 80 / 100,
+            "{shortcut} of {n}"
+        );
     }
 
     #[test]

@@ -16,7 +16,7 @@
 //! takes and those apart, with an AVX2 version of it.
 
 use super::effective_radius_and_mass;
-use super::law::ContactLaw;
+use super::law::{ContactHistory, ContactLaw, decay_reference_overlap};
 use super::{PAIR_CHUNK, PairTotals, Reference, Spring, prefetch};
 use crate::dem::particles::ParticleSet;
 use crate::math::DVec3;
@@ -172,7 +172,15 @@ fn timed_ranking(builds: &[Isa]) -> Vec<Isa> {
             for _ in 0..4 {
                 sort_pairs_with(isa, &ch, true, &decaying, &mut sorted);
                 let plain = sorted.plain();
-                plain_pairs_with(isa, &mut ch, plain, &law, 1e-6, &mut PairTotals::default());
+                pairs_with::<false>(
+                    isa,
+                    &mut ch,
+                    plain,
+                    &law,
+                    1e-6,
+                    0.0,
+                    &mut PairTotals::default(),
+                );
             }
             if round > 0 {
                 least[b] = least[b].min(start.elapsed().as_secs_f64());
@@ -273,6 +281,9 @@ struct Block {
     mb: L,
     shear: [L; 3],
     st_prev: L,
+    /// Reference overlap after this step's decay (pairs of fragments being separated; 0 for
+    /// plain pairs), m: the law acts on `δ − δ_ref`.
+    dref: L,
     // Outputs.
     valid: [bool; LANES],
     force: [L; 3],
@@ -285,6 +296,8 @@ struct Block {
     viscous: L,
     stiffening: L,
     force_len: L,
+    /// Energy released by the decay of the reference overlap, J.
+    work: L,
 }
 
 /// Constants of the law for one stage.
@@ -442,8 +455,10 @@ fn set3(v: &mut [L; 3], l: usize, x: [f64; 3]) {
 }
 
 /// The law on every lane of `b`; each line mirrors one of `pair_force` and `ContactLaw::force`.
+/// `REF`: the pairs have reference overlaps (`b.dref`), else `δ_ref = 0` and the lanes of
+/// `b.dref` are not read.
 #[inline(always)]
-fn evaluate(b: &mut Block, c: &Constants) {
+fn evaluate<const REF: bool>(b: &mut Block, c: &Constants) {
     let zero = W::splat(0.0);
     for l in 0..HALF {
         let d = get3(&b.d, l);
@@ -466,8 +481,12 @@ fn evaluate(b: &mut Block, c: &Constants) {
             .map(|h| effective_radius_and_mass(b.ra[l + h], b.rb[l + h], b.ma[l + h], b.mb[l + h]));
         let (r_eff, m_eff) = (W(eff.map(|e| e.0)), W(eff.map(|e| e.1)));
 
-        // ContactLaw::force with δ_ref = 0.
-        let delta = overlap;
+        // ContactLaw::force, on δ − δ_ref.
+        let delta = if REF {
+            overlap - W::get(&b.dref, l)
+        } else {
+            overlap
+        };
         let a = (r_eff * delta).sqrt();
         let sn = c.two_e_star * a;
         let fn_el = (2.0 / 3.0) * sn * delta;
@@ -509,8 +528,24 @@ fn evaluate(b: &mut Block, c: &Constants) {
         let visc_stick = visc + gamma_t * dot(vt, vt) * dt;
 
         let ft = sliding.pick3(f_slide, trial);
-        let s = sliding.pick3(s_slide, s3);
-        let force: W3 = std::array::from_fn(|k| n[k] * fn_total + ft[k]);
+        let mut s = sliding.pick3(s_slide, s3);
+        let mut force: W3 = std::array::from_fn(|k| n[k] * fn_total + ft[k]);
+        let (mut st, mut fn_total, mut elastic) = (st, fn_total, e_n + 0.5 * st * dot(s, s));
+        let (mut friction, mut viscous) = (
+            sliding.pick(fric_slide, zero),
+            sliding.pick(visc, visc_stick),
+        );
+        let mut stiffening = stiffening;
+        if REF {
+            // Inside the reference overlap (`δ − δ_ref ≤ 0`): no force, the spring forgotten.
+            // Not inside: the scalar law's `!(δ ≤ 0)`, NaN included.
+            let pressed = Mask(delta.0.map(|d| d > 0.0 || d.is_nan()));
+            s = pressed.pick3(s, [zero; 3]);
+            force = pressed.pick3(force, [zero; 3]);
+            [st, fn_total, elastic, friction, viscous, stiffening] =
+                [st, fn_total, elastic, friction, viscous, stiffening]
+                    .map(|x| pressed.pick(x, zero));
+        }
         let minus = force.map(|f| -f);
         let ta = cross(ca, force);
         let tb = cross(cb, minus);
@@ -523,9 +558,9 @@ fn evaluate(b: &mut Block, c: &Constants) {
         put3(&mut b.torque_a, l, ta.map(|x| x + zero));
         put3(&mut b.torque_b, l, tb.map(|x| x - zero));
         fn_total.put(&mut b.normal_force, l);
-        (e_n + 0.5 * st * dot(s, s)).put(&mut b.elastic, l);
-        sliding.pick(fric_slide, zero).put(&mut b.friction, l);
-        sliding.pick(visc, visc_stick).put(&mut b.viscous, l);
+        elastic.put(&mut b.elastic, l);
+        friction.put(&mut b.friction, l);
+        viscous.put(&mut b.viscous, l);
         stiffening.put(&mut b.stiffening, l);
         dot(force, force).sqrt().put(&mut b.force_len, l);
     }
@@ -831,11 +866,13 @@ fn unstage_scalar(b: &Block, ch: &mut Chunk, block: &[u16]) {
 }
 
 #[inline(always)]
-fn plain_pairs_body(
+#[allow(clippy::too_many_arguments)]
+fn pairs_body<const REF: bool>(
     ch: &mut Chunk,
     idx: &[u16],
     law: &ContactLaw,
     dt: f64,
+    reference_force_cap: f64,
     t: &mut PairTotals,
     stage_full: impl Fn(&mut Block, &Chunk, &[u16]),
     unstage_full: impl Fn(&Block, &mut Chunk, &[u16]),
@@ -849,6 +886,8 @@ fn plain_pairs_body(
         dt,
     };
     let mut b = Block::default();
+    // The decayed reference overlaps of the block's pairs (REF), written back after the law.
+    let mut decayed = [(0, ContactHistory::default()); LANES];
     // The sums in locals, kept in registers. Stored to `t` at every pair, as they were, they
     // made some builds of this same code take 15–20 % longer in the pair stage, with the
     // samples on the add after the store: likely a load of the block's lanes 4 KiB from `t`
@@ -862,16 +901,39 @@ fn plain_pairs_body(
         } else {
             stage_scalar(&mut b, ch, block);
         }
-        evaluate(&mut b, &c);
+        if REF {
+            decay_references(
+                &mut b,
+                ch,
+                block,
+                &law.params,
+                reference_force_cap,
+                &mut decayed,
+            );
+        }
+        evaluate::<REF>(&mut b, &c);
+        if REF {
+            for (l, (r, h)) in decayed.iter().enumerate().take(block.len()) {
+                if b.valid[l] {
+                    let e = &mut ch.references[*r];
+                    (e.delta_ref, e.delta_ref_step, e.capped) =
+                        (h.delta_ref, h.delta_ref_step, h.capped);
+                }
+            }
+        }
         if full {
             unstage_full(&b, ch, block);
         } else {
             unstage_scalar(&b, ch, block);
         }
         for l in 0..block.len() {
+            if REF && b.valid[l] {
+                sum.reference_j += b.work[l];
+            }
             let touching = b.normal_force[l] > 0.0 || lane3(&b.force, l) != [0.0; 3];
             if b.valid[l] && touching {
-                sum.touching += 1;
+                // Contacts of fragments still being separated are not contacts yet.
+                sum.touching += if REF { (b.dref[l] == 0.0) as usize } else { 1 };
                 sum.elastic_j += b.elastic[l];
                 sum.friction_j += b.friction[l];
                 sum.viscous_j += b.viscous[l];
@@ -883,26 +945,78 @@ fn plain_pairs_body(
     *t = sum;
 }
 
+/// This step's decay of the reference overlaps of pairs `block` (staged in `b`), as
+/// `ContactLaw::force` does it before the law: into `b.dref` and `b.work`, and into `decayed`
+/// (index into the chunk's references, decayed history) for the write-back. A pair apart is
+/// left as it was (the law does not run on it; it is cleared).
+#[inline(always)]
+fn decay_references(
+    b: &mut Block,
+    ch: &Chunk,
+    block: &[u16],
+    params: &crate::dem::materials::PairParameters,
+    cap: f64,
+    decayed: &mut [(usize, ContactHistory); LANES],
+) {
+    for (l, &k) in block.iter().enumerate() {
+        let r = ch
+            .reference_of(k as usize)
+            .expect("a pair in a reference overlap has one");
+        let e = &ch.references[r];
+        let mut h = ContactHistory {
+            delta_ref: e.delta_ref,
+            delta_ref_step: e.delta_ref_step,
+            capped: e.capped,
+            ..Default::default()
+        };
+        // The overlap and effective radius as `pair_force` and `evaluate` compute them.
+        let d = DVec3::from_array(lane3(&b.d, l));
+        let overlap = (b.ra[l] + b.rb[l]) - d.length_squared().sqrt();
+        let (r_eff, _) = effective_radius_and_mass(b.ra[l], b.rb[l], b.ma[l], b.mb[l]);
+        b.work[l] = if overlap > 0.0 && h.delta_ref > 0.0 {
+            decay_reference_overlap(params, overlap, r_eff, cap, &mut h)
+        } else {
+            0.0
+        };
+        b.dref[l] = h.delta_ref;
+        decayed[l] = (r, h);
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn plain_pairs_avx2(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &mut PairTotals) {
+fn pairs_avx2<const REF: bool>(
+    ch: &mut Chunk,
+    idx: &[u16],
+    law: &ContactLaw,
+    dt: f64,
+    cap: f64,
+    t: &mut PairTotals,
+) {
     // SAFETY: this function runs only where the CPU has AVX2; the body passes full blocks of
     // pairs of `ch`.
     let stage = |b: &mut Block, ch: &Chunk, block: &[u16]| unsafe { stage_avx2(b, ch, block) };
     // SAFETY: as above.
     let unstage = |b: &Block, ch: &mut Chunk, block: &[u16]| unsafe { unstage_avx2(b, ch, block) };
-    plain_pairs_body(ch, idx, law, dt, t, stage, unstage)
+    pairs_body::<REF>(ch, idx, law, dt, cap, t, stage, unstage)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx2")]
-fn plain_pairs_avx512(ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt: f64, t: &mut PairTotals) {
+fn pairs_avx512<const REF: bool>(
+    ch: &mut Chunk,
+    idx: &[u16],
+    law: &ContactLaw,
+    dt: f64,
+    cap: f64,
+    t: &mut PairTotals,
+) {
     // SAFETY: this function runs only where the CPU has AVX-512F and VL (and so AVX2); the body
     // passes full blocks of pairs of `ch`.
     let stage = |b: &mut Block, ch: &Chunk, block: &[u16]| unsafe { stage_avx2(b, ch, block) };
     // SAFETY: as above.
     let unstage = |b: &Block, ch: &mut Chunk, block: &[u16]| unsafe { unstage_avx2(b, ch, block) };
-    plain_pairs_body(ch, idx, law, dt, t, stage, unstage)
+    pairs_body::<REF>(ch, idx, law, dt, cap, t, stage, unstage)
 }
 
 /// Evaluates the plain Hertz–Mindlin pairs `idx` (indices into the chunk, all overlapping,
@@ -915,27 +1029,43 @@ pub(super) fn plain_pairs(
     dt: f64,
     t: &mut PairTotals,
 ) {
-    plain_pairs_with(Isa::best(), ch, idx, law, dt, t)
+    pairs_with::<false>(Isa::best(), ch, idx, law, dt, 0.0, t)
 }
 
-/// [`plain_pairs`] with the build `isa`, which must be one this CPU runs.
-fn plain_pairs_with(
+/// [`plain_pairs`] for pairs in a reference overlap (fragments being separated; each has an
+/// entry in the chunk's references): decays it first, as `ContactLaw::force` does, under the
+/// cap `reference_force_cap` (N), and writes it back.
+pub(super) fn reference_pairs(
+    ch: &mut Chunk,
+    idx: &[u16],
+    law: &ContactLaw,
+    dt: f64,
+    reference_force_cap: f64,
+    t: &mut PairTotals,
+) {
+    pairs_with::<true>(Isa::best(), ch, idx, law, dt, reference_force_cap, t)
+}
+
+/// [`plain_pairs`] (`REF` false) or [`reference_pairs`] with the build `isa`, which must be
+/// one this CPU runs.
+fn pairs_with<const REF: bool>(
     isa: Isa,
     ch: &mut Chunk,
     idx: &[u16],
     law: &ContactLaw,
     dt: f64,
+    cap: f64,
     t: &mut PairTotals,
 ) {
     assert!(isa.runs(), "{isa:?} does not run here");
     match isa {
-        Isa::Portable => plain_pairs_body(ch, idx, law, dt, t, stage_scalar, unstage_scalar),
+        Isa::Portable => pairs_body::<REF>(ch, idx, law, dt, cap, t, stage_scalar, unstage_scalar),
         // SAFETY: the CPU supports AVX2, checked just above.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { plain_pairs_avx2(ch, idx, law, dt, t) },
+        Isa::Avx2 => unsafe { pairs_avx2::<REF>(ch, idx, law, dt, cap, t) },
         // SAFETY: the CPU supports AVX-512F and VL (and so AVX2), checked just above.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { plain_pairs_avx512(ch, idx, law, dt, t) },
+        Isa::Avx512 => unsafe { pairs_avx512::<REF>(ch, idx, law, dt, cap, t) },
     }
 }
 
@@ -1197,7 +1327,7 @@ mod tests {
         // Every build this CPU runs gives the same bits as the dispatched one.
         for isa in Isa::here() {
             let with = |ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt, t: &mut PairTotals| {
-                plain_pairs_with(isa, ch, idx, law, dt, t)
+                pairs_with::<false>(isa, ch, idx, law, dt, 0.0, t)
             };
             assert_eq!(dispatched, run(&with), "{isa:?}");
         }
@@ -1239,6 +1369,87 @@ mod tests {
         assert!(
             sliding > 0 && stuck > 0,
             "both regimes covered: {sliding} sliding, {stuck} sticking"
+        );
+    }
+
+    #[test]
+    fn reference_lanes_equal_the_scalar_law_to_the_bit() {
+        let law = quartz_law();
+        let n = 4 * LANES + 3;
+        let (mut p, i, j, h0) = pairs(n, 13);
+        // One pair of a full block apart: cleared, its reference overlap with it.
+        let gone = LANES + 2;
+        p.pos[j[gone] as usize] += DVec3::new(0.0, 0.0, 1.0);
+        let overlap = |k: usize| {
+            let (a, b) = (i[k] as usize, j[k] as usize);
+            p.radius[a] + p.radius[b] - (p.pos[a] - p.pos[b]).length()
+        };
+        // Reference overlaps past the overlap (no force), below it, nearly at it, decaying
+        // to zero in this step or slowly, capped or not.
+        let refs0: Vec<Reference> = (0..n)
+            .map(|k| {
+                let ov = overlap(k).abs();
+                let delta_ref = ov * [1.3, 0.5, 0.9, 0.999, 0.02][k % 5];
+                Reference {
+                    pair: k as u32,
+                    delta_ref,
+                    delta_ref_step: delta_ref * [1e-3, 0.3, 1.0, 1e-6][k % 4],
+                    capped: k % 3 != 0,
+                }
+            })
+            .collect();
+        let idx: Vec<u16> = (0..n as u16).collect();
+        type Kernel<'k> = &'k dyn Fn(&mut Chunk, &[u16], &ContactLaw, f64, f64, &mut PairTotals);
+        let (mut waited, mut ran, mut held, mut inside) = (0, 0, 0, 0);
+        for cap in [0.0, 1e-4, 1e-2, 0.3, 30.0] {
+            // Every pair through `kernel`: springs, forces, torques, normal forces, reference
+            // overlaps and totals, as text (which tells -0 from 0).
+            let run = |kernel: Kernel| {
+                let mut o = OwnedPairs::new(h0.clone());
+                let mut refs = refs0.clone();
+                let mut t = PairTotals::default();
+                let mut ch = Chunk {
+                    references: &mut refs,
+                    ..o.chunk(&p, &i, &j)
+                };
+                kernel(&mut ch, &idx, &law, 1e-7, cap, &mut t);
+                let out = format!("{:?}", (&o.spring, &o.force, &o.torque, &o.normal_force));
+                (out, format!("{t:?}"), refs)
+            };
+            let scalar = run(&super::super::special_pairs);
+            let dispatched = run(&reference_pairs);
+            assert_eq!(scalar, dispatched, "cap {cap}");
+            for isa in Isa::here() {
+                let with = |ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt, cap, t: &mut _| {
+                    pairs_with::<true>(isa, ch, idx, law, dt, cap, t)
+                };
+                assert_eq!(scalar, run(&with), "{isa:?}, cap {cap}");
+            }
+            let refs = &scalar.2;
+            assert_eq!(
+                refs[gone],
+                Reference {
+                    pair: gone as u32,
+                    ..Default::default()
+                }
+            );
+            for (k, (a, b)) in refs0
+                .iter()
+                .zip(refs)
+                .enumerate()
+                .filter(|&(k, _)| k != gone)
+            {
+                let free = (a.delta_ref - a.delta_ref_step).max(0.0);
+                waited += (b.delta_ref == a.delta_ref && free < a.delta_ref) as usize;
+                ran += (b.delta_ref == free) as usize;
+                held += (b.delta_ref != a.delta_ref && b.delta_ref != free) as usize;
+                inside += (overlap(k) <= b.delta_ref) as usize;
+            }
+        }
+        // Every branch of the decay and of the law was taken.
+        assert!(
+            waited > 0 && ran > 0 && held > 0 && inside > 0,
+            "{waited} waited, {ran} ran, {held} held at the cap, {inside} inside"
         );
     }
 

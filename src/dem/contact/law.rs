@@ -142,7 +142,7 @@ impl ContactLaw {
         let p = &self.params;
         let n = k.normal;
         let reference_work = if h.delta_ref > 0.0 {
-            decay_reference_overlap(p, k, h)
+            decay_reference_overlap(p, k.overlap, k.r_eff, k.reference_force_cap, h)
         } else {
             0.0
         };
@@ -238,12 +238,16 @@ impl ContactLaw {
     }
 }
 
-/// Decays the reference overlap of `h` by one step; returns the elastic energy released, J:
-/// `U(δ − δ_ref,new) − U(δ − δ_ref,old)`. Rare (fragments only), so kept out of line.
+/// Decays the reference overlap of `h` by one step, for a contact of geometric overlap
+/// `overlap` (m) and effective radius `r_eff` (m) whose decay, if capped, may build no more
+/// than the elastic force `cap` (N, 0 = none); returns the elastic energy released, J:
+/// `U(δ − δ_ref,new) − U(δ − δ_ref,old)`. Fragments only, so kept out of line.
 #[inline(never)]
-fn decay_reference_overlap(
+pub(super) fn decay_reference_overlap(
     p: &PairParameters,
-    k: &ContactKinematics,
+    overlap: f64,
+    r_eff: f64,
+    cap: f64,
     h: &mut ContactHistory,
 ) -> f64 {
     let target = (h.delta_ref - h.delta_ref_step).max(0.0);
@@ -251,20 +255,20 @@ fn decay_reference_overlap(
     // The decay waits while it would push harder than the cap: fragments held by their
     // neighbours then press on them no harder than their parent was pressed, instead of
     // building a huge, stiff overlap that no global time step integrates stably.
-    if h.capped && k.reference_force_cap > 0.0 {
-        new_ref = capped_decay_without_power(p, k, h.delta_ref, target).unwrap_or_else(|| {
-            target
-                .max(k.overlap - overlap_at_force(p, k.r_eff, k.reference_force_cap))
-                .min(h.delta_ref)
-        });
+    if h.capped && cap > 0.0 {
+        new_ref = capped_decay_without_power(p, overlap, r_eff, cap, h.delta_ref, target)
+            .unwrap_or_else(|| {
+                target
+                    .max(overlap - overlap_at_force(p, r_eff, cap))
+                    .min(h.delta_ref)
+            });
     }
     // A decay that waits (most steps of a capped one) releases nothing: `U(x) − U(x)` is 0 to
     // the bit, so the two powers are left out.
-    let work = if new_ref == h.delta_ref && k.overlap.is_finite() {
+    let work = if new_ref == h.delta_ref && overlap.is_finite() {
         0.0
     } else {
-        normal_energy(p, k.r_eff, k.overlap - new_ref)
-            - normal_energy(p, k.r_eff, k.overlap - h.delta_ref)
+        normal_energy(p, r_eff, overlap - new_ref) - normal_energy(p, r_eff, overlap - h.delta_ref)
     };
     h.delta_ref = new_ref;
     if new_ref == 0.0 {
@@ -292,7 +296,9 @@ const CAP_TEST_MARGIN: f64 = 1e-12;
 #[inline]
 fn capped_decay_without_power(
     p: &PairParameters,
-    k: &ContactKinematics,
+    overlap: f64,
+    r_eff: f64,
+    cap: f64,
     delta_ref: f64,
     target: f64,
 ) -> Option<f64> {
@@ -300,12 +306,12 @@ fn capped_decay_without_power(
         return None;
     }
     // The same quotient as in `overlap_at_force`, to the bit.
-    let q = k.reference_force_cap / (4.0 / 3.0 * p.e_star * k.r_eff.sqrt());
-    let x_wait = k.overlap - delta_ref;
+    let q = cap / (4.0 / 3.0 * p.e_star * r_eff.sqrt());
+    let x_wait = overlap - delta_ref;
     if x_wait > 0.0 && x_wait * x_wait.sqrt() > q * (1.0 + CAP_TEST_MARGIN) {
         return Some(delta_ref);
     }
-    let x_free = k.overlap - target;
+    let x_free = overlap - target;
     if x_free <= 0.0 || x_free * x_free.sqrt() < q * (1.0 - CAP_TEST_MARGIN) {
         return Some(target.min(delta_ref));
     }
@@ -465,7 +471,8 @@ mod tests {
                 edge * (1.0 + rel)
             };
             let (mut a, mut b) = (h0, h0);
-            let work = decay_reference_overlap(&p, &k, &mut a);
+            let cap = k.reference_force_cap;
+            let work = decay_reference_overlap(&p, k.overlap, k.r_eff, cap, &mut a);
             let expect = decay_with_powers(&p, &k, &mut b);
             assert_eq!(
                 work.to_bits(),
@@ -475,7 +482,9 @@ mod tests {
             let bits =
                 |h: &ContactHistory| (h.delta_ref.to_bits(), h.delta_ref_step.to_bits(), h.capped);
             assert_eq!(bits(&a), bits(&b), "history, case {case}: {k:?} {h0:?}");
-            shortcut += capped_decay_without_power(&p, &k, h0.delta_ref, target).is_some() as usize;
+            let quick =
+                capped_decay_without_power(&p, k.overlap, k.r_eff, cap, h0.delta_ref, target);
+            shortcut += quick.is_some() as usize;
         }
         // Most cases away from the boundaries take the shortcut; those within 1e-11 do not.
         assert!(

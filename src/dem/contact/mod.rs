@@ -628,14 +628,16 @@ fn pair_index(i: &[u32], j: &[u32], n: usize) -> (Vec<u32>, Vec<u32>, Vec<u32>) 
     (first_start, second_start, second)
 }
 
-/// The pair stage on one chunk: sorts its pairs into apart, plain (evaluated by the lane
-/// kernel) and special (reference overlap or rolling resistance: the scalar law), and returns
-/// the chunk's totals (plain pairs first, then special ones, each in pair order).
+/// The pair stage on one chunk: sorts its pairs into apart, plain and special (reference
+/// overlap, rolling resistance or the linear law), evaluates the plain ones with the lane
+/// kernel and the special ones with the lane kernel's reference-overlap build where it applies
+/// (Hertz–Mindlin without rolling resistance: then every special pair is in a reference
+/// overlap), else with the scalar law, and returns the chunk's totals (plain pairs first, then
+/// special ones, each in pair order).
 fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f64) -> PairTotals {
-    let p = ch.p;
     let lanes_apply = matches!(law.params.model, ContactModel::HertzMindlin)
         && law.params.rolling_friction == 0.0;
-    // Pairs still inside a reference overlap take the scalar law.
+    // Pairs still inside a reference overlap are special.
     let mut decaying = [false; PAIR_CHUNK];
     for r in ch.references.iter().filter(|r| r.delta_ref != 0.0) {
         decaying[r.pair as usize - ch.base] = true;
@@ -645,6 +647,33 @@ fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f
     let (plain, special, apart) = (sorted.plain(), sorted.special(), sorted.apart());
     let mut t = PairTotals::default();
     lanes::plain_pairs(ch, plain, law, dt, &mut t);
+    if lanes_apply {
+        // Here every special pair is one in a reference overlap.
+        lanes::reference_pairs(ch, special, law, dt, reference_force_cap, &mut t);
+    } else {
+        special_pairs(ch, special, law, dt, reference_force_cap, &mut t);
+    }
+    // Apart: no force, and the contact forgets its history.
+    for &k in apart {
+        ch.clear(k as usize);
+    }
+    let n = ch.held.len();
+    ch.held.copy_from_slice(&sorted.near[..n]);
+    t
+}
+
+/// The scalar law on pairs `special` of the chunk (overlapping; a reference overlap, rolling
+/// resistance or a model the lane kernel does not take), in order: writes their results and
+/// adds to `t`. `reference_force_cap` (N) as in [`ContactSet::compute_forces`].
+fn special_pairs(
+    ch: &mut Chunk,
+    special: &[u16],
+    law: &ContactLaw,
+    dt: f64,
+    reference_force_cap: f64,
+    t: &mut PairTotals,
+) {
+    let p = ch.p;
     for &k in special {
         let k = k as usize;
         let (a, b) = (ch.i[k] as usize, ch.j[k] as usize);
@@ -684,13 +713,6 @@ fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f
             t.force_sum_n += f.force.length();
         }
     }
-    // Apart: no force, and the contact forgets its history.
-    for &k in apart {
-        ch.clear(k as usize);
-    }
-    let n = ch.held.len();
-    ch.held.copy_from_slice(&sorted.near[..n]);
-    t
 }
 
 /// Geometry of a sphere pair: unit normal from `b` to `a`, overlap, and the branch vectors from

@@ -349,8 +349,8 @@ pub struct CrushingConfig {
     pub max_per_check: usize,
     /// Steps over which the overlap of newborn fragments is released.
     pub sibling_decay_steps: usize,
-    /// Largest force the release may build, as a fraction of the largest normal force the
-    /// parent carried (the decay waits while it would push harder).
+    /// Largest force the release may build, as a fraction of the assembly's mean contact
+    /// force of the last step (the decay waits while it would push harder).
     pub sibling_force_cap: f64,
     /// Diameter-index bins per factor of two.
     pub bins_per_octave: usize,

@@ -1,5 +1,7 @@
-//! The force law of plain Hertz–Mindlin pair contacts (no reference overlap, no rolling
-//! resistance: nearly every contact of a run), evaluated [`LANES`] pairs at a time.
+//! The force law of Hertz–Mindlin pair contacts without rolling resistance, evaluated
+//! [`LANES`] pairs at a time: plain contacts (nearly every contact of a run), and in a build of
+//! its own the contacts of fragments still in a reference overlap (a third of the contacts of
+//! a crushing run can be), whose decay it runs first.
 //!
 //! It performs the same floating-point operations, in the same order, as
 //! [`ContactLaw::force`] after [`super::pair_geometry`]-style kinematics, so its results are
@@ -18,6 +20,7 @@
 use super::effective_radius_and_mass;
 use super::law::{ContactHistory, ContactLaw, decay_reference_overlap};
 use super::{PAIR_CHUNK, PairTotals, Reference, Spring, prefetch};
+use crate::dem::materials::PairParameters;
 use crate::dem::particles::ParticleSet;
 use crate::math::DVec3;
 
@@ -195,7 +198,7 @@ fn timed_ranking(builds: &[Isa]) -> Vec<Isa> {
 /// The quartz-like Hertz–Mindlin law of [`timed_ranking`] and the tests: E = 70 GPa, ν = 0.3,
 /// friction 0.5, damping ratio 0.5, no rolling resistance.
 fn quartz_law() -> ContactLaw {
-    use crate::dem::materials::{ContactModel, Material, PairParameters};
+    use crate::dem::materials::{ContactModel, Material};
     let m = Material {
         youngs_modulus_pa: 7e10,
         poisson_ratio: 0.3,
@@ -954,7 +957,7 @@ fn decay_references(
     b: &mut Block,
     ch: &Chunk,
     block: &[u16],
-    params: &crate::dem::materials::PairParameters,
+    params: &PairParameters,
     cap: f64,
     decayed: &mut [(usize, ContactHistory); LANES],
 ) {

@@ -1308,15 +1308,25 @@ mod tests {
         (p, i, j, h)
     }
 
+    /// [`pairs`] with pair `gone` moved apart.
+    fn pairs_one_apart(
+        n: usize,
+        seed: u64,
+        gone: usize,
+    ) -> (ParticleSet, Vec<u32>, Vec<u32>, Vec<Spring>) {
+        let (mut p, i, j, h) = pairs(n, seed);
+        p.pos[j[gone] as usize] += DVec3::new(0.0, 0.0, 1.0);
+        (p, i, j, h)
+    }
+
     #[test]
     fn lanes_equal_the_scalar_law_to_the_bit() {
         let law = quartz_law();
         let n = 3 * LANES + 5;
-        let (mut p, i, j, h0) = pairs(n, 7);
         // One pair of a full block apart (the kernel must clear it, and the vector
         // write-back must give that block to the scalar one).
         let gone = LANES + 3;
-        p.pos[j[gone] as usize] += DVec3::new(0.0, 0.0, 1.0);
+        let (p, i, j, h0) = pairs_one_apart(n, 7, gone);
         let idx: Vec<u16> = (0..n as u16).collect();
         type Kernel<'k> = &'k dyn Fn(&mut Chunk, &[u16], &ContactLaw, f64, &mut PairTotals);
         // Every pair of the set through `kernel`: springs, forces, torques, normal forces, totals.
@@ -1379,10 +1389,9 @@ mod tests {
     fn reference_lanes_equal_the_scalar_law_to_the_bit() {
         let law = quartz_law();
         let n = 4 * LANES + 3;
-        let (mut p, i, j, h0) = pairs(n, 13);
         // One pair of a full block apart: cleared, its reference overlap with it.
         let gone = LANES + 2;
-        p.pos[j[gone] as usize] += DVec3::new(0.0, 0.0, 1.0);
+        let (p, i, j, h0) = pairs_one_apart(n, 13, gone);
         let overlap = |k: usize| {
             let (a, b) = (i[k] as usize, j[k] as usize);
             p.radius[a] + p.radius[b] - (p.pos[a] - p.pos[b]).length()

@@ -74,11 +74,16 @@ pub struct ContactForce {
 #[inline]
 pub fn overlap_at_force(p: &PairParameters, r_eff: f64, force: f64) -> f64 {
     match p.model {
-        ContactModel::HertzMindlin => {
-            (force / (4.0 / 3.0 * p.e_star * r_eff.sqrt())).powf(2.0 / 3.0)
-        }
+        ContactModel::HertzMindlin => hertz_quotient(p, r_eff, force).powf(2.0 / 3.0),
         ContactModel::Linear { kn, .. } => force / kn,
     }
+}
+
+/// `F / ((4/3) E* √R*)` (m^{3/2}): its power `2/3` is the Hertz overlap at the elastic force
+/// `force` (N), for the effective radius `r_eff` (m).
+#[inline]
+fn hertz_quotient(p: &PairParameters, r_eff: f64, force: f64) -> f64 {
+    force / (4.0 / 3.0 * p.e_star * r_eff.sqrt())
 }
 
 /// Elastic energy of the normal spring at effective overlap `delta` (m), J (0 when `delta ≤ 0`).
@@ -285,8 +290,8 @@ const CAP_TEST_MARGIN: f64 = 1e-12;
 
 /// The capped decay's new reference overlap (m), `max(target, δ − δ_cap).min(δ_ref)` with
 /// `δ_cap` the Hertz overlap at the cap ([`overlap_at_force`], a power `2/3`), where the
-/// answer is certain without that power, else `None`. `δ_cap = q^{2/3}` with `q` the quotient
-/// [`overlap_at_force`] takes to the power, so comparing `x^{3/2} = x √x` with `q` tells on
+/// answer is certain without that power, else `None`. `δ_cap = q^{2/3}` with `q` the
+/// [`hertz_quotient`] of the cap, so comparing `x^{3/2} = x √x` with `q` tells on
 /// which side of `δ_cap` an overlap `x` lies. With a margin the answer is the same to the bit:
 /// - the decay waits when the force on the present effective overlap is already past the cap
 ///   (`δ − δ_ref ≥ δ_cap`): `δ_ref` stays;
@@ -305,8 +310,8 @@ fn capped_decay_without_power(
     if !matches!(p.model, ContactModel::HertzMindlin) {
         return None;
     }
-    // The same quotient as in `overlap_at_force`, to the bit.
-    let q = cap / (4.0 / 3.0 * p.e_star * r_eff.sqrt());
+    // The quotient `overlap_at_force` raises to the power.
+    let q = hertz_quotient(p, r_eff, cap);
     let x_wait = overlap - delta_ref;
     if x_wait > 0.0 && x_wait * x_wait.sqrt() > q * (1.0 + CAP_TEST_MARGIN) {
         return Some(delta_ref);

@@ -53,11 +53,22 @@ fn detection(c: &mut Criterion) {
 fn force_kernel(c: &mut Criterion) {
     let w = warm_world();
     let mut contacts = w.contacts.clone();
+    let (mut force, mut torque) = (w.force.clone(), w.torque.clone());
     let mut g = c.benchmark_group("pair_forces");
     g.throughput(Throughput::Elements(contacts.len() as u64));
     g.bench_function("compute_forces_10k", |b| {
         // The history advances each call, as in a run at a standstill: the cost is the same.
-        b.iter(|| contacts.compute_forces(&w.particles, &w.pair_params, w.solver.dt, 0.0))
+        // The sums per particle are made as the pairs are evaluated, so they are part of it.
+        b.iter(|| {
+            contacts.compute_forces(
+                &w.particles,
+                &w.pair_params,
+                w.solver.dt,
+                0.0,
+                &mut force,
+                &mut torque,
+            )
+        })
     });
     g.finish();
 }

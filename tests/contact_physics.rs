@@ -901,7 +901,7 @@ fn spatial_sorting_changes_only_the_rounding() {
                 (
                     w.particles.id[k],
                     w.particles.pos[k],
-                    w.contacts.gather(k).0,
+                    w.contacts.pair_force_sum(k),
                 )
             })
             .collect();

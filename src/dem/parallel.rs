@@ -27,12 +27,10 @@ unsafe impl<T: Send> Sync for Claims<T> {}
 
 impl<T> Claims<T> {
     fn new(items: Vec<T>, shares: usize) -> Self {
-        let n = items.len();
-        let shares = (0..shares)
-            .map(|s| {
-                let (front, back) = (s * n / shares, (s + 1) * n / shares);
-                AtomicU64::new(front as u64 | ((back as u64) << 32))
-            })
+        let bounds = share_bounds(items.len(), shares);
+        let shares = bounds
+            .windows(2)
+            .map(|w| AtomicU64::new(w[0] as u64 | ((w[1] as u64) << 32)))
             .collect();
         Claims {
             items: items
@@ -71,26 +69,43 @@ impl<T> Claims<T> {
     }
 }
 
+/// Where the shares of `n` items over `shares` threads begin: share `s` is
+/// `bounds[s]..bounds[s + 1]` (`shares + 1` entries, from 0 to `n`).
+pub fn share_bounds(n: usize, shares: usize) -> Vec<usize> {
+    (0..=shares).map(|s| s * n / shares.max(1)).collect()
+}
+
 /// Runs `f(k, item)` for every item `k` on the current rayon pool: with `T` threads, thread
-/// `t` takes the items of the `t`-th of `T` equal contiguous shares first, from the front,
-/// then what is left of the other shares, from their backs. Calls with the same number of
-/// items so give each thread the same items unless one of them falls behind. Returns once
-/// every item is done; `f` must not depend on the thread it runs on.
+/// `t` takes the items of the `t`-th of `T` equal contiguous shares ([`share_bounds`]) first,
+/// from the front, then what is left of the other shares, from their backs. Calls with the
+/// same number of items so give each thread the same items unless one of them falls behind.
+/// Returns once every item is done; `f` must not depend on the thread it runs on.
 pub fn for_each_affine<T: Send>(items: Vec<T>, f: impl Fn(usize, T) + Sync) {
+    for_each_owned(items, |k, t, _| f(k, t));
+}
+
+/// [`for_each_affine`], telling `f(k, item, owned)` whether the item is run by its share's own
+/// thread. Each share's owned items run on one thread, one at a time, in order, and form a
+/// prefix of the share: the items of a share taken by other threads are its last ones.
+pub fn for_each_owned<T: Send>(items: Vec<T>, f: impl Fn(usize, T, bool) + Sync) {
     let threads = rayon::current_num_threads();
     if threads == 1 || items.len() < 2 {
-        items.into_iter().enumerate().for_each(|(k, t)| f(k, t));
+        items
+            .into_iter()
+            .enumerate()
+            .for_each(|(k, t)| f(k, t, true));
         return;
     }
     let claims = Claims::new(items, threads);
     let work = || {
+        // Distinct for the threads of the pool, which run every job of the scope below.
         let me = rayon::current_thread_index().unwrap_or(0) % threads;
         while let Some((k, t)) = claims.take(me, true) {
-            f(k, t);
+            f(k, t, true);
         }
         for other in (1..threads).map(|d| (me + d) % threads) {
             while let Some((k, t)) = claims.take(other, false) {
-                f(k, t);
+                f(k, t, false);
             }
         }
     };

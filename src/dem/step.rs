@@ -214,7 +214,8 @@ impl GatherContext<'_> {
         let mut net2 = [0.0; PARTICLE_CHUNK];
         let (first, n) = (c * PARTICLE_CHUNK, force.len());
         // The pair sums first, in a loop of their own, then everything else per particle.
-        self.contacts.gather_into(first, force, torque);
+        // The pair stage summed the pairs of every particle but the boundary ones.
+        self.contacts.gather_boundary(first, force, torque);
         let (pos, radius) = (&p.pos[first..first + n], &p.radius[first..first + n]);
         let (mass, inertial_mass) = (
             &p.mass[first..first + n],
@@ -473,9 +474,14 @@ impl World {
         // Decaying fragment contacts may push no harder than a fraction of a typical contact now.
         let mean_force = self.last.pairs.force_sum_n / self.last.pairs.touching.max(1) as f64;
         let cap = self.reference_force_fraction * mean_force;
-        self.last.pairs = self
-            .contacts
-            .compute_forces(&self.particles, &self.pair_params, dt, cap);
+        self.last.pairs = self.contacts.compute_forces(
+            &self.particles,
+            &self.pair_params,
+            dt,
+            cap,
+            &mut self.force,
+            &mut self.torque,
+        );
         self.energy.friction_j += self.last.pairs.friction_j;
         self.energy.viscous_j += self.last.pairs.viscous_j;
         self.energy.stiffening_j += self.last.pairs.stiffening_j;

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 /// First bytes of every checkpoint.
 pub const MAGIC: &[u8; 8] = b"GRNBRKCP";
 /// Format version; a different one is refused.
-pub const FORMAT_VERSION: u32 = 5;
+pub const FORMAT_VERSION: u32 = 6;
 /// The checkpoint of a run folder.
 pub const FILE: &str = "checkpoint.bin";
 /// The previous checkpoint, kept until a new one is complete.

@@ -19,7 +19,7 @@
 
 use super::effective_radius_and_mass;
 use super::law::{ContactHistory, ContactLaw, decay_reference_overlap};
-use super::{PAIR_CHUNK, PairTotals, Reference, Spring, prefetch};
+use super::{PAIR_CHUNK, PairTotals, Reference, Spring, Sums, prefetch};
 use crate::dem::materials::PairParameters;
 use crate::dem::particles::ParticleSet;
 use crate::math::DVec3;
@@ -251,6 +251,7 @@ impl OwnedPairs {
             normal_force: &mut self.normal_force,
             held: &mut self.held,
             prefetch: false,
+            sums: None,
         }
     }
 }
@@ -597,6 +598,9 @@ pub(super) struct Chunk<'a> {
     /// The sort prefetches the data of each pair's second particle (the list is out of the
     /// cache). Changes the speed only.
     pub prefetch: bool,
+    /// The particles' sums the chunk's results go to, whose entries of each pair's second
+    /// particle the sort prefetches with its data.
+    pub sums: Option<&'a Sums>,
 }
 
 impl Chunk<'_> {
@@ -1199,6 +1203,9 @@ unsafe fn sort_pairs_avx2<const PREFETCH: bool>(
                 prefetch(&p.vel, b);
                 prefetch(&p.omega, b);
                 prefetch(&p.inertial_mass, b);
+                if let Some(sums) = ch.sums {
+                    sums.prefetch(b);
+                }
             }
             for h in (0..LANES).step_by(4) {
                 let ia: [usize; 4] = std::array::from_fn(|l| ch.i[k0 + h + l] as usize);
@@ -1519,6 +1526,7 @@ mod tests {
                         normal_force: &mut [],
                         held: &mut held,
                         prefetch: pattern == u8::MAX,
+                        sums: None,
                     };
                     let (mut fast, mut slow) = (Sorted::default(), Sorted::default());
                     sort_pairs_from(&ch, simple, &decaying, 0, &mut slow);

@@ -8,7 +8,7 @@ pub mod law;
 
 use crate::dem::materials::ContactModel;
 use crate::dem::materials::PairParameters;
-use crate::dem::parallel::for_each_affine;
+use crate::dem::parallel::{for_each_affine, for_each_owned, share_bounds};
 use crate::dem::particles::{ParticleHandle, ParticleSet};
 use crate::dem::step::PARTICLE_CHUNK;
 use crate::math::DVec3;
@@ -20,32 +20,178 @@ use rayon::prelude::*;
 /// Pairs per parallel work unit of the force stage; fixed so sums never depend on threads.
 pub const PAIR_CHUNK: usize = 2048;
 
-/// Bytes stored per candidate pair: its two particle indices, spring, force, two torques and
-/// normal force (120 bytes).
+thread_local! {
+    /// The torques of the chunk of pairs a thread evaluates and sums at once (two per pair).
+    static SCRATCH: std::cell::RefCell<Vec<DVec3>> =
+        std::cell::RefCell::new(vec![DVec3::ZERO; 2 * PAIR_CHUNK]);
+}
+
+/// Bytes the pair stage reads and writes per candidate pair, step after step: its two particle
+/// indices, spring, force and normal force (72 bytes).
 const PAIR_BYTES: usize =
-    2 * size_of::<u32>() + size_of::<Spring>() + 3 * size_of::<DVec3>() + size_of::<f64>();
+    2 * size_of::<u32>() + size_of::<Spring>() + size_of::<DVec3>() + size_of::<f64>();
 /// Pair lists larger than this are taken as out of the cache: the pair stage prefetches the
-/// data of each pair's second particle, and the gather the results of the pairs of the
-/// particles [`GATHER_AHEAD`] ahead of it. Smaller lists stay in the cache from stage to stage,
-/// and there the prefetches only cost instructions. On the Zen 5 host (2 MiB L2, 32 MiB L3)
-/// those of the gather made it 30 % slower on 10,000 grains (35,000 pairs, 4 MB), while both
-/// made the 40,000- (17 MB) and 90,000-grain beds (36 MB) faster (docs/performance.md).
+/// data and sums of each pair's second particle. Smaller lists stay in the cache from step to
+/// step, and there the prefetches only cost instructions (docs/performance.md).
 const PREFETCH_MIN_BYTES: usize = 8 << 20;
-/// How many particles ahead the gather prefetches the pair results.
-const GATHER_AHEAD: usize = 4;
 
 /// Asks the core to fetch `v[k]`'s cache line into the first-level cache (a hint: never
 /// faults, does nothing where there is no such instruction or `k` is past the end).
 #[inline(always)]
 pub(crate) fn prefetch<T>(v: &[T], k: usize) {
+    prefetch_at(v.as_ptr(), k);
+}
+
+/// [`prefetch`] of the `k`-th element after `at`.
+#[inline(always)]
+fn prefetch_at<T>(at: *const T, k: usize) {
     #[cfg(target_arch = "x86_64")]
     // SAFETY: a prefetch reads nothing the program sees and never faults, whatever the address.
     unsafe {
         use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-        _mm_prefetch::<_MM_HINT_T0>(v.as_ptr().wrapping_add(k).cast());
+        _mm_prefetch::<_MM_HINT_T0>(at.wrapping_add(k).cast());
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (v, k);
+    let _ = (at, k);
+}
+
+/// The per-particle sums of pair forces (N) and torques (N m) that the pair stage's threads add
+/// to as they go, each particle's by one thread only: that of the share of the pair chunks
+/// holding all its pairs ([`ContactSet::boundary`] marks the particles with pairs in two
+/// shares, which no thread adds to).
+pub(super) struct Sums {
+    force: *mut DVec3,
+    torque: *mut DVec3,
+    len: usize,
+}
+
+// SAFETY: the threads write through `Sums` only to distinct particles (see `Sums::add`).
+unsafe impl Sync for Sums {}
+
+impl Sums {
+    /// Sums over `force` and `torque` (one entry per particle each).
+    fn new(force: &mut [DVec3], torque: &mut [DVec3]) -> Self {
+        assert_eq!(
+            force.len(),
+            torque.len(),
+            "one force and torque per particle"
+        );
+        Sums {
+            force: force.as_mut_ptr(),
+            torque: torque.as_mut_ptr(),
+            len: force.len(),
+        }
+    }
+
+    /// Adds `f` and `t` to particle `k`'s sums.
+    ///
+    /// # Safety
+    /// `k` must be below the particle count, and no other thread may read or write particle
+    /// `k`'s sums while this runs.
+    #[inline(always)]
+    unsafe fn add(&self, k: usize, f: DVec3, t: DVec3) {
+        debug_assert!(k < self.len, "particle {k} of {}", self.len);
+        // SAFETY: the caller's contract.
+        unsafe {
+            *self.force.add(k) += f;
+            *self.torque.add(k) += t;
+        }
+    }
+
+    /// Fetches particle `k`'s sums into the cache (a hint).
+    #[inline(always)]
+    pub(super) fn prefetch(&self, k: usize) {
+        prefetch_at(self.force, k);
+        prefetch_at(self.torque, k);
+    }
+}
+
+/// Bit `k` of a bit set held as 64-bit words.
+#[inline(always)]
+fn is_set(bits: &[u64], k: usize) -> bool {
+    bits[k / 64] >> (k % 64) & 1 == 1
+}
+
+/// Adds the results of the overlapping pairs of a chunk (`near`: one bit per pair, as
+/// [`lanes::Chunk::held`]) to the sums of their particles, in pair order: `f` to `i`'s,
+/// `−f` to `j`'s, and the torques at `2k` and `2k + 1`. A side whose particle is a `boundary`
+/// one is not summed: its torque is stored to `store` (chunk-local, like `torque`) if given.
+/// The pairs apart add nothing: their force and torques are `+0`, and a sum started at `+0`
+/// never becomes `−0`, so adding them would leave every sum's bits as they are.
+///
+/// # Safety
+/// Every particle of these pairs must have an entry in `sums`, and every one that is not a
+/// `boundary` one must be this thread's alone.
+#[allow(clippy::too_many_arguments)]
+unsafe fn scatter(
+    i: &[u32],
+    j: &[u32],
+    near: &[u8],
+    force: &[DVec3],
+    torque: &[DVec3],
+    boundary: &[u64],
+    sums: &Sums,
+    store: Option<&mut [DVec3]>,
+) {
+    // SAFETY: the caller's contract.
+    unsafe {
+        match store {
+            // With one thread there are no boundary particles: a build without their tests.
+            _ if boundary.is_empty() => {
+                scatter_with::<false>(i, j, near, force, torque, boundary, sums, None)
+            }
+            store => scatter_with::<true>(i, j, near, force, torque, boundary, sums, store),
+        }
+    }
+}
+
+/// [`scatter`], testing for boundary particles where `BOUNDARY`.
+///
+/// # Safety
+/// As [`scatter`]; without `BOUNDARY`, `boundary` must be empty (no particle is one).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn scatter_with<const BOUNDARY: bool>(
+    i: &[u32],
+    j: &[u32],
+    near: &[u8],
+    force: &[DVec3],
+    torque: &[DVec3],
+    boundary: &[u64],
+    sums: &Sums,
+    mut store: Option<&mut [DVec3]>,
+) {
+    let n = i.len();
+    assert!(
+        j.len() == n && force.len() == n && torque.len() == 2 * n && near.len() == n.div_ceil(8),
+        "one entry per pair of the chunk"
+    );
+    for (q, bytes) in near.chunks(8).enumerate() {
+        let mut word = bytes
+            .iter()
+            .enumerate()
+            .fold(0u64, |w, (b, &v)| w | (v as u64) << (8 * b));
+        while word != 0 {
+            let k = 64 * q + word.trailing_zeros() as usize;
+            word &= word - 1;
+            if k >= n {
+                break;
+            }
+            let (a, b) = (i[k] as usize, j[k] as usize);
+            let f = force[k];
+            for (side, particle, fs) in [(2 * k, a, f), (2 * k + 1, b, -f)] {
+                if BOUNDARY && is_set(boundary, particle) {
+                    if let Some(st) = store.as_deref_mut() {
+                        st[side] = torque[side];
+                    }
+                } else {
+                    // SAFETY: a particle of the list, so it has sums, and not a boundary one,
+                    // so this thread's alone (the caller's contract).
+                    unsafe { sums.add(particle, fs, torque[side]) };
+                }
+            }
+        }
+    }
 }
 
 /// Sums over the pairs of one step (elastic energy is a state, dissipations are increments).
@@ -168,9 +314,12 @@ pub struct ContactSet {
     pub references: Vec<Reference>,
     /// Force on particle `i` from `j` in the last step, N.
     pub force: Vec<DVec3>,
-    /// Torques of each pair, N m: on `i` at `2p`, on `j` at `2p + 1` (side by side, so the
-    /// gather indexes them without a branch).
-    pub torque: Vec<DVec3>,
+    /// Torques of each pair, N m, on `i` at `2p` and on `j` at `2p + 1`, where the gather needs
+    /// them: the sides of [`ContactSet::boundary`] particles, and every side of the chunks
+    /// that a thread took from another's share. The other torques go straight into the
+    /// particles' sums, and their entries here are stale.
+    #[serde(skip)]
+    torque: Vec<DVec3>,
     /// Normal force magnitude in the last step, N (0 when not touching).
     pub normal_force: Vec<f64>,
     /// Per particle `k`: the pairs `first_start[k]..first_start[k + 1]` are those with
@@ -205,6 +354,18 @@ pub struct ContactSet {
     /// of the last stage (derived, so not saved: a list read from a checkpoint starts all set).
     #[serde(skip)]
     held: Vec<u8>,
+    /// One bit per particle: its pairs lie in the shares of two threads (see
+    /// [`crate::dem::parallel::share_bounds`] over the pair chunks), so the pair stage does not
+    /// add them up as it goes; the gather sums them from the stored results instead. None with
+    /// one thread.
+    #[serde(skip)]
+    boundary: Vec<u64>,
+    /// The boundary particles, in order.
+    #[serde(skip)]
+    boundary_list: Vec<u32>,
+    /// The thread count, rebuild and particle count that `boundary` was made for.
+    #[serde(skip)]
+    boundary_for: Option<(usize, u64, usize)>,
 }
 
 impl ContactSet {
@@ -344,7 +505,6 @@ impl ContactSet {
         let np = pairs.len();
         drop(pairs);
         self.force = vec![DVec3::ZERO; np];
-        self.torque = vec![DVec3::ZERO; 2 * np];
         self.normal_force = vec![0.0; np];
 
         (self.first_start, self.second_start, self.second) =
@@ -373,6 +533,48 @@ impl ContactSet {
     /// Makes the next [`ContactSet::needs_rebuild`] answer yes.
     pub fn invalidate(&mut self) {
         self.reference_pos.clear();
+    }
+
+    /// Marks the particles whose pairs lie in more than one thread's share of the pair chunks,
+    /// for `threads` threads (see [`ContactSet::boundary`]).
+    fn mark_boundary(&mut self, n: usize, threads: usize) {
+        self.boundary_list.clear();
+        let bounds = share_bounds(self.len().div_ceil(PAIR_CHUNK), threads);
+        let share = |pair: u32| bounds[1..].partition_point(|&e| e <= pair as usize / PAIR_CHUNK);
+        if threads > 1 {
+            for k in 0..n {
+                let (s0, s1) = (
+                    self.second_start[k] as usize,
+                    self.second_start[k + 1] as usize,
+                );
+                let (f0, f1) = (self.first_start[k], self.first_start[k + 1]);
+                // Its first and last pair: the pairs where it is `j` come first.
+                let first = if s0 < s1 {
+                    Some(self.second[s0])
+                } else {
+                    (f0 < f1).then_some(f0)
+                };
+                let last = if f0 < f1 {
+                    Some(f1 - 1)
+                } else {
+                    (s0 < s1).then(|| self.second[s1 - 1])
+                };
+                if let (Some(a), Some(b)) = (first, last)
+                    && share(a) != share(b)
+                {
+                    self.boundary_list.push(k as u32);
+                }
+            }
+        }
+        // Empty where no particle is one: the pair stage then takes a build without the tests.
+        self.boundary = Vec::new();
+        if !self.boundary_list.is_empty() {
+            self.boundary = vec![0; n.div_ceil(64)];
+            for &k in &self.boundary_list {
+                self.boundary[k as usize / 64] |= 1 << (k % 64);
+            }
+        }
+        self.boundary_for = Some((threads, self.rebuilds, n));
     }
 
     /// True when the pair list is too large to stay in the cache between the stages of a step
@@ -413,15 +615,23 @@ impl ContactSet {
         )
     }
 
-    /// The pair force stage: evaluates every candidate pair, stores its force and torques,
-    /// and returns the step's totals (summed in a fixed order). `reference_force_cap` (N) bounds
-    /// the force that capped decaying reference overlaps may build.
+    /// The pair force stage: evaluates every candidate pair, stores its force, and returns the
+    /// step's totals (summed in a fixed order). `reference_force_cap` (N) bounds the force that
+    /// capped decaying reference overlaps may build.
+    ///
+    /// The pairs' forces and torques are summed per particle into `force_sums` (N) and
+    /// `torque_sums` (N m), one entry per particle, in pair order: for each particle its pairs
+    /// as `j`, then its pairs as `i`, whatever the thread count. The sums of the
+    /// [`ContactSet::boundary`] particles are left at zero: [`ContactSet::gather_boundary`]
+    /// makes them, in the same order.
     pub fn compute_forces(
         &mut self,
         p: &ParticleSet,
         params: &PairParameters,
         dt: f64,
         reference_force_cap: f64,
+        force_sums: &mut [DVec3],
+        torque_sums: &mut [DVec3],
     ) -> PairTotals {
         let law = ContactLaw::new(params);
         let np = self.len();
@@ -455,6 +665,25 @@ impl ContactSet {
         if self.held.len() != np.div_ceil(8) {
             self.held = vec![u8::MAX; np.div_ceil(8)];
         }
+        if self.torque.len() != 2 * np {
+            self.torque = vec![DVec3::ZERO; 2 * np];
+        }
+        let threads = rayon::current_num_threads();
+        if self.boundary_for != Some((threads, self.rebuilds, p.len())) {
+            self.mark_boundary(p.len(), threads);
+        }
+        assert_eq!(force_sums.len(), p.len(), "one force sum per particle");
+        // Cleared on the threads that wrote them last (in the gather), as each will add to
+        // about the same particles: from a single thread, half the lines would change cores.
+        let cleared: Vec<_> = force_sums
+            .chunks_mut(PARTICLE_CHUNK)
+            .zip(torque_sums.chunks_mut(PARTICLE_CHUNK))
+            .collect();
+        for_each_affine(cleared, |_, (f, t)| {
+            f.fill(DVec3::ZERO);
+            t.fill(DVec3::ZERO);
+        });
+        let sums = Sums::new(force_sums, torque_sums);
         let prefetch = self.out_of_cache();
         // Each chunk's reference overlaps, as disjoint mutable slices.
         let mut refs: Vec<&mut [Reference]> = Vec::with_capacity(self.totals.len());
@@ -471,7 +700,8 @@ impl ContactSet {
         } else {
             (0..self.totals.len()).map(|_| Default::default()).collect()
         };
-        let (pi, pj) = (&self.i, &self.j);
+        let (pi, pj, boundary) = (&self.i, &self.j, &self.boundary);
+        let mut taken = vec![false; self.totals.len()];
         // Pairs are in the order of their first particle, so the threads' shares of the pair
         // chunks follow their shares of the particles in the other stages.
         let chunks: Vec<_> = self
@@ -484,76 +714,116 @@ impl ContactSet {
             .zip(refs)
             .zip(rolling)
             .zip(self.held.chunks_mut(PAIR_CHUNK / 8))
+            .zip(taken.iter_mut())
             .collect();
-        for_each_affine(
+        for_each_owned(
             chunks,
-            |c, (((((((spring, force), torque), fnm), tot), refs), rolling), held)| {
+            |c,
+             ((((((((spring, force), stored), fnm), tot), refs), rolling), held), taken),
+             owned| {
                 let base = c * PAIR_CHUNK;
-                let mut ch = Chunk {
-                    p,
-                    base,
-                    i: &pi[base..base + spring.len()],
-                    j: &pj[base..base + spring.len()],
-                    spring,
-                    rolling,
-                    references: refs,
-                    force,
-                    torque,
-                    normal_force: fnm,
-                    held,
-                    prefetch,
-                };
-                *tot = force_chunk(&mut ch, &law, dt, reference_force_cap);
+                let n = spring.len();
+                // The chunk's own thread sums its results as it goes, so their torques need
+                // only a scratch row; another thread stores them all, to be summed after the
+                // stage (they come last in their share, see `for_each_owned`).
+                SCRATCH.with_borrow_mut(|scratch| {
+                    let (torque, store) = if owned {
+                        (&mut scratch[..2 * n], Some(stored))
+                    } else {
+                        (stored, None)
+                    };
+                    let mut ch = Chunk {
+                        p,
+                        base,
+                        i: &pi[base..base + n],
+                        j: &pj[base..base + n],
+                        spring,
+                        rolling,
+                        references: refs,
+                        force,
+                        torque,
+                        normal_force: fnm,
+                        held,
+                        prefetch,
+                        sums: Some(&sums),
+                    };
+                    *tot = force_chunk(&mut ch, &law, dt, reference_force_cap);
+                    if owned {
+                        // SAFETY: the particles that are not boundary ones have all their pairs
+                        // in this share, whose owned chunks run on this thread alone.
+                        unsafe {
+                            scatter(
+                                ch.i, ch.j, ch.held, ch.force, ch.torque, boundary, &sums, store,
+                            )
+                        };
+                    }
+                });
+                *taken = !owned;
             },
         );
+        // The chunks other threads took, in order: the last of their shares.
+        for c in (0..taken.len()).filter(|&c| taken[c]) {
+            let (a, b) = (c * PAIR_CHUNK, ((c + 1) * PAIR_CHUNK).min(np));
+            // SAFETY: the stage is over; this thread alone adds to the sums.
+            unsafe {
+                scatter(
+                    &pi[a..b],
+                    &pj[a..b],
+                    &self.held[a / 8..b.div_ceil(8)],
+                    &self.force[a..b],
+                    &self.torque[2 * a..2 * b],
+                    boundary,
+                    &sums,
+                    None,
+                )
+            };
+        }
         let mut sum = PairTotals::default();
         self.totals.iter().for_each(|t| sum.add(t));
         sum
     }
 
-    /// Sums the pair forces (N) and torques (N m) acting on particle `k`, in pair order.
+    /// Sum of the pair forces acting on particle `k` in the last pair stage, N, in pair order.
     ///
     /// # Panics
     /// If the list was not checked by a pair stage since it was read from a checkpoint.
-    #[inline]
-    pub fn gather(&self, k: usize) -> (DVec3, DVec3) {
+    pub fn pair_force_sum(&self, k: usize) -> DVec3 {
         let np = self.index_checked.expect("a pair stage must run first");
-        self.sum_of(k, &self.force[..np], &self.torque[..2 * np])
+        let near = |p: usize| self.held[p / 8] >> (p % 8) & 1 == 1;
+        let force = &self.force[..np];
+        let mut f = DVec3::ZERO;
+        for (p, second) in self.pairs_of(k) {
+            if near(p) {
+                f += if second { -force[p] } else { force[p] };
+            }
+        }
+        f
     }
 
-    /// [`ContactSet::gather`] of the particles `first..first + force.len()`, written to `force`
-    /// and `torque`.
+    /// The pair sums of the [`ContactSet::boundary`] particles among `first..first + force.len()`
+    /// (which the pair stage left out), written to their entries of `force` (N) and `torque`
+    /// (N m); the others are left as they are.
     ///
     /// # Panics
-    /// As [`ContactSet::gather`], or if `torque` is shorter than `force`.
-    pub fn gather_into(&self, first: usize, force: &mut [DVec3], torque: &mut [DVec3]) {
+    /// As [`ContactSet::pair_force_sum`], or if `torque` is shorter than `force`.
+    pub fn gather_boundary(&self, first: usize, force: &mut [DVec3], torque: &mut [DVec3]) {
         let np = self.index_checked.expect("a pair stage must run first");
         let (pf, pt) = (&self.force[..np], &self.torque[..2 * np]);
-        // Where the results no longer stay in the cache from the pair stage, those of the
-        // pairs of a particle a few ahead are fetched now: where that particle is the second
-        // of its pair, they lie among the results of other particles' pairs, far away in
-        // memory for some. Its pairs as the first particle are contiguous.
-        let ahead = self.out_of_cache();
-        let torque = &mut torque[..force.len()];
-        for (k, (f, t)) in (first..).zip(force.iter_mut().zip(torque)) {
-            if ahead {
-                let w = self
-                    .second_start
-                    .get(k + GATHER_AHEAD..k + GATHER_AHEAD + 2);
-                let later = w.and_then(|w| self.second.get(w[0] as usize..w[1] as usize));
-                for &p in later.unwrap_or_default() {
-                    prefetch(pf, p as usize);
-                    prefetch(pt, 2 * p as usize + 1);
-                }
-            }
-            (*f, *t) = self.sum_of(k, pf, pt);
+        let list = &self.boundary_list;
+        let from = list.partition_point(|&k| (k as usize) < first);
+        let end = first + force.len();
+        for &k in list[from..].iter().take_while(|&&k| (k as usize) < end) {
+            let k = k as usize;
+            (force[k - first], torque[k - first]) = self.sum_of(k, pf, pt);
         }
     }
 
-    /// The sums of [`ContactSet::gather`], from the pair results `force` and `torque` cut to
-    /// the pair count.
+    /// The sums of particle `k`'s pairs from the stored results `force` and `torque` (cut to
+    /// the pair count), in the order of [`ContactSet::compute_forces`], its pairs apart left
+    /// out as there (their entries may be stale).
     #[inline(always)]
     fn sum_of(&self, k: usize, force: &[DVec3], torque: &[DVec3]) -> (DVec3, DVec3) {
+        let near = |p: usize| self.held[p / 8] >> (p % 8) & 1 == 1;
         let mut f = DVec3::ZERO;
         let mut t = DVec3::ZERO;
         // First the pairs where `k` is `j`: they come first in pair order. The force on `j` is
@@ -564,21 +834,17 @@ impl ContactSet {
         );
         for &p in &self.second[a..b] {
             let p = p as usize;
-            // SAFETY: every entry of `second` is a pair index below the pair count
-            // (`index_checked`), the length of `force`, and `torque` holds two per pair.
-            let (fp, tp) = unsafe { (*force.get_unchecked(p), *torque.get_unchecked(2 * p + 1)) };
-            f -= fp;
-            t += tp;
+            if near(p) {
+                f -= force[p];
+                t += torque[2 * p + 1];
+            }
         }
         // Then its pairs as `i`: one run of the list.
-        let (a, b) = (
-            self.first_start[k] as usize,
-            self.first_start[k + 1] as usize,
-        );
-        let (fs, ts) = (&force[a..b], &torque[2 * a..2 * b]);
-        for q in 0..fs.len() {
-            f += fs[q];
-            t += ts[2 * q];
+        for p in self.first_start[k] as usize..self.first_start[k + 1] as usize {
+            if near(p) {
+                f += force[p];
+                t += torque[2 * p];
+            }
         }
         (f, t)
     }

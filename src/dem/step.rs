@@ -138,9 +138,10 @@ pub struct StageTimers {
     pub integrate: Duration,
     /// Verlet-list checks and rebuilds.
     pub neighbours: Duration,
-    /// Particle–particle force law.
+    /// Particle–particle force law, and the pair sums of most particles.
     pub pair_forces: Duration,
-    /// Wall forces, gather per particle, gravity, local damping, second half kick.
+    /// Wall forces, the pair sums of the particles left out by the pair stage, gravity, local
+    /// damping, second half kick.
     pub walls_gather: Duration,
 }
 
@@ -387,9 +388,11 @@ impl World {
     /// Advances one time step of velocity Verlet. The stages, in order:
     /// 1. `integrate`: half kick, drift, move the walls;
     /// 2. `update_neighbours`: rebuild the Verlet list if the skin is used up;
-    /// 3. `compute_pair_forces`: particle–particle force law, per pair;
-    /// 4. `gather_forces`: wall contacts, sum per particle in a fixed order, gravity, local
-    ///    damping, and the second half kick of each particle once its force is known.
+    /// 3. `compute_pair_forces`: particle–particle force law, per pair, each pair's force and
+    ///    torques added to its particles' sums in pair order;
+    /// 4. `gather_forces`: the pair sums of the particles the pair stage left out (their
+    ///    pairs lie in two threads' shares), in the same order, then wall contacts, gravity,
+    ///    local damping, and the second half kick of each particle once its force is known.
     pub fn step(&mut self) -> Result<(), DemFault> {
         let dt = self.solver.dt;
         let t0 = Instant::now();

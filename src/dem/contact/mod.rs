@@ -106,6 +106,27 @@ impl Sums {
     }
 }
 
+/// How the pair stage runs its chunks: [`for_each_owned`]'s contract, over the shares of
+/// `threads()` threads.
+trait Runner: Sync {
+    /// The number of shares.
+    fn threads(&self) -> usize;
+    /// Runs `f(k, item, owned)` for every item, as [`for_each_owned`] does.
+    fn run<T: Send>(&self, items: Vec<T>, f: impl Fn(usize, T, bool) + Sync);
+}
+
+/// The threads of the current rayon pool.
+struct Pool;
+
+impl Runner for Pool {
+    fn threads(&self) -> usize {
+        rayon::current_num_threads()
+    }
+    fn run<T: Send>(&self, items: Vec<T>, f: impl Fn(usize, T, bool) + Sync) {
+        for_each_owned(items, f);
+    }
+}
+
 /// Bit `k` of a bit set held as 64-bit words.
 #[inline(always)]
 fn is_set(bits: &[u64], k: usize) -> bool {
@@ -633,6 +654,29 @@ impl ContactSet {
         force_sums: &mut [DVec3],
         torque_sums: &mut [DVec3],
     ) -> PairTotals {
+        self.compute_forces_by(
+            &Pool,
+            p,
+            params,
+            dt,
+            reference_force_cap,
+            force_sums,
+            torque_sums,
+        )
+    }
+
+    /// [`ContactSet::compute_forces`] with the chunks run by `runner`.
+    #[allow(clippy::too_many_arguments)]
+    fn compute_forces_by(
+        &mut self,
+        runner: &impl Runner,
+        p: &ParticleSet,
+        params: &PairParameters,
+        dt: f64,
+        reference_force_cap: f64,
+        force_sums: &mut [DVec3],
+        torque_sums: &mut [DVec3],
+    ) -> PairTotals {
         let law = ContactLaw::new(params);
         let np = self.len();
         if params.rolling_friction > 0.0 && self.rolling.len() != np {
@@ -666,9 +710,11 @@ impl ContactSet {
             self.held = vec![u8::MAX; np.div_ceil(8)];
         }
         if self.torque.len() != 2 * np {
-            self.torque = vec![DVec3::ZERO; 2 * np];
+            // Zeroed by the system, page by page as they are first written: with one thread
+            // none are, with more only those of boundary particles and taken chunks.
+            self.torque = bytemuck::zeroed_vec(2 * np);
         }
-        let threads = rayon::current_num_threads();
+        let threads = runner.threads();
         if self.boundary_for != Some((threads, self.rebuilds, p.len())) {
             self.mark_boundary(p.len(), threads);
         }
@@ -716,7 +762,7 @@ impl ContactSet {
             .zip(self.held.chunks_mut(PAIR_CHUNK / 8))
             .zip(taken.iter_mut())
             .collect();
-        for_each_owned(
+        runner.run(
             chunks,
             |c,
              ((((((((spring, force), stored), fnm), tot), refs), rolling), held), taken),
@@ -1057,7 +1103,121 @@ fn pair_force(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dem::materials::{effective_mass, effective_radius};
+    use crate::dem::materials::{ContactModel, Material, effective_mass, effective_radius};
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Shares of `threads` threads whose last `taken` items are run by another thread (not
+    /// owned), all on this thread: the owned items of each share first, in order, then the
+    /// taken ones from the back, as a thread done early takes them.
+    struct Taken {
+        threads: usize,
+        taken: usize,
+    }
+
+    impl Runner for Taken {
+        fn threads(&self) -> usize {
+            self.threads
+        }
+        fn run<T: Send>(&self, items: Vec<T>, f: impl Fn(usize, T, bool) + Sync) {
+            let bounds = share_bounds(items.len(), self.threads);
+            let mut items: Vec<Option<T>> = items.into_iter().map(Some).collect();
+            let cut = |w: &[usize]| w[1].saturating_sub(self.taken).max(w[0]);
+            for w in bounds.windows(2) {
+                for (k, item) in items.iter_mut().enumerate().take(cut(w)).skip(w[0]) {
+                    f(k, item.take().expect("once"), true);
+                }
+            }
+            for w in bounds.windows(2) {
+                let taken = items.iter_mut().enumerate().take(w[1]).skip(cut(w));
+                for (k, item) in taken.rev() {
+                    f(k, item.take().expect("once"), false);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_sums_per_particle_are_the_same_bits_however_the_chunks_are_shared_and_taken() {
+        // A random cloud (unsorted, so many particles have pairs in several shares) with some
+        // 30,000 candidate pairs: 14 chunks and more.
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut p = ParticleSet::default();
+        let side = 4.66e-3;
+        for _ in 0..12_000 {
+            let x = DVec3::new(
+                rng.random_range(0.0..side),
+                rng.random_range(0.0..side),
+                rng.random_range(0.0..side),
+            );
+            let k = p.push(x, 1e-4 * rng.random_range(0.8..1.2), 2650.0) as usize;
+            p.vel[k] = DVec3::new(rng.random_range(-1.0..1.0), 0.3, -0.2);
+            p.omega[k] = DVec3::new(0.0, rng.random_range(-50.0..50.0), 20.0);
+        }
+        let m = Material {
+            youngs_modulus_pa: 7e10,
+            poisson_ratio: 0.3,
+        };
+        let params = PairParameters::new(ContactModel::HertzMindlin, &m, &m, 0.5, 0.5, 0.0);
+        let mut base = ContactSet::new(2e-5);
+        base.rebuild(&p, &p.id.clone());
+        assert!(base.len() > 13 * PAIR_CHUNK, "{} pairs", base.len());
+        let runners = [
+            Taken {
+                threads: 1,
+                taken: 0,
+            },
+            Taken {
+                threads: 2,
+                taken: 0,
+            },
+            Taken {
+                threads: 2,
+                taken: 2,
+            },
+            Taken {
+                threads: 3,
+                taken: 1,
+            },
+            Taken {
+                threads: 4,
+                taken: 4,
+            },
+        ];
+        let mut sets: Vec<ContactSet> = runners.iter().map(|_| base.clone()).collect();
+        let n = p.len();
+        for step in 0..3 {
+            let mut results = Vec::new();
+            for (r, c) in runners.iter().zip(&mut sets) {
+                // What the sums held before must not matter.
+                let (mut f, mut t) = (vec![DVec3::X; n], vec![DVec3::Y; n]);
+                c.compute_forces_by(r, &p, &params, 1e-7, 0.0, &mut f, &mut t);
+                let chunks = f
+                    .chunks_mut(PARTICLE_CHUNK)
+                    .zip(t.chunks_mut(PARTICLE_CHUNK));
+                for (k, (f, t)) in chunks.enumerate() {
+                    c.gather_boundary(k * PARTICLE_CHUNK, f, t);
+                }
+                results.push((f, t, c.boundary_list.len()));
+            }
+            let (f0, t0, _) = &results[0];
+            for ((f, t, boundary), r) in results.iter().zip(&runners) {
+                let what = format!("step {step}: {} threads, {} taken", r.threads, r.taken);
+                assert!(f == f0 && t == t0, "{what}");
+                // With several shares the gather sums the boundary particles.
+                assert_eq!(*boundary > 0, r.threads > 1, "{what}");
+            }
+            // The sums are those of the stored pair forces, in pair order.
+            for k in (0..n).step_by(97) {
+                assert_eq!(f0[k], sets[0].pair_force_sum(k), "particle {k}");
+            }
+            assert!(f0.iter().filter(|f| **f != DVec3::ZERO).count() > n / 2);
+            // Some pairs come together and others part, leaving stale torques behind.
+            for (k, x) in p.pos.iter_mut().enumerate() {
+                x.z += if k % 2 == 0 { 1e-6 } else { -1e-6 } * (step + 1) as f64;
+            }
+        }
+    }
 
     #[test]
     fn one_division_gives_the_effective_radius_and_mass_to_rounding() {

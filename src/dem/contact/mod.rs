@@ -154,14 +154,13 @@ unsafe fn scatter(
     sums: &Sums,
     store: Option<&mut [DVec3]>,
 ) {
-    // SAFETY: the caller's contract.
+    // SAFETY: the caller's contract. With one thread there are no boundary particles, and
+    // then a build without their tests runs.
     unsafe {
-        match store {
-            // With one thread there are no boundary particles: a build without their tests.
-            _ if boundary.is_empty() => {
-                scatter_with::<false>(i, j, near, force, torque, boundary, sums, None)
-            }
-            store => scatter_with::<true>(i, j, near, force, torque, boundary, sums, store),
+        if boundary.is_empty() {
+            scatter_with::<false>(i, j, near, force, torque, boundary, sums, None)
+        } else {
+            scatter_with::<true>(i, j, near, force, torque, boundary, sums, store)
         }
     }
 }
@@ -562,7 +561,7 @@ impl ContactSet {
         self.boundary_list.clear();
         let bounds = share_bounds(self.len().div_ceil(PAIR_CHUNK), threads);
         let share = |pair: u32| bounds[1..].partition_point(|&e| e <= pair as usize / PAIR_CHUNK);
-        if threads > 1 {
+        if threads > 1 && !self.is_empty() {
             for k in 0..n {
                 let (s0, s1) = (
                     self.second_start[k] as usize,
@@ -719,6 +718,10 @@ impl ContactSet {
             self.mark_boundary(p.len(), threads);
         }
         assert_eq!(force_sums.len(), p.len(), "one force sum per particle");
+        assert!(
+            self.is_empty() || self.first_start.len() == p.len() + 1,
+            "a pair list made for another particle set"
+        );
         // Cleared on the threads that wrote them last (in the gather), as each will add to
         // about the same particles: from a single thread, half the lines would change cores.
         let cleared: Vec<_> = force_sums

@@ -214,8 +214,8 @@ impl GatherContext<'_> {
         // independent (in the loop each waited for its particle's whole sum).
         let mut net2 = [0.0; PARTICLE_CHUNK];
         let (first, n) = (c * PARTICLE_CHUNK, force.len());
-        // The pair sums first, in a loop of their own, then everything else per particle.
-        // The pair stage summed the pairs of every particle but the boundary ones.
+        // First the pair sums the pair stage left out (those of the boundary particles), in a
+        // loop of their own, then everything else per particle.
         self.contacts.gather_boundary(first, force, torque);
         let (pos, radius) = (&p.pos[first..first + n], &p.radius[first..first + n]);
         let (mass, inertial_mass) = (

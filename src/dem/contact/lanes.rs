@@ -1112,7 +1112,7 @@ impl Sorted {
 
 /// Bit `k % 8` of byte `k / 8`: how [`Chunk::held`] and [`Sorted::near`] hold one flag per pair.
 #[inline(always)]
-fn bit(bits: &[u8], k: usize) -> bool {
+pub(super) fn bit(bits: &[u8], k: usize) -> bool {
     bits[k / 8] >> (k % 8) & 1 == 1
 }
 

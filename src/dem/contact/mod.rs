@@ -525,6 +525,9 @@ impl ContactSet {
         let np = pairs.len();
         drop(pairs);
         self.force = vec![DVec3::ZERO; np];
+        // Zeroed by the system, page by page as they are first written: with one thread
+        // none are, with more only those of boundary particles and taken chunks.
+        self.torque = bytemuck::zeroed_vec(2 * np);
         self.normal_force = vec![0.0; np];
 
         (self.first_start, self.second_start, self.second) =
@@ -709,8 +712,7 @@ impl ContactSet {
             self.held = vec![u8::MAX; np.div_ceil(8)];
         }
         if self.torque.len() != 2 * np {
-            // Zeroed by the system, page by page as they are first written: with one thread
-            // none are, with more only those of boundary particles and taken chunks.
+            // A list read from a checkpoint, which does not keep them.
             self.torque = bytemuck::zeroed_vec(2 * np);
         }
         let threads = runner.threads();
@@ -838,15 +840,7 @@ impl ContactSet {
     /// If the list was not checked by a pair stage since it was read from a checkpoint.
     pub fn pair_force_sum(&self, k: usize) -> DVec3 {
         let np = self.index_checked.expect("a pair stage must run first");
-        let near = |p: usize| self.held[p / 8] >> (p % 8) & 1 == 1;
-        let force = &self.force[..np];
-        let mut f = DVec3::ZERO;
-        for (p, second) in self.pairs_of(k) {
-            if near(p) {
-                f += if second { -force[p] } else { force[p] };
-            }
-        }
-        f
+        self.sum_of(k, &self.force[..np], &self.torque[..2 * np]).0
     }
 
     /// The pair sums of the [`ContactSet::boundary`] particles among `first..first + force.len()`
@@ -872,7 +866,7 @@ impl ContactSet {
     /// out as there (their entries may be stale).
     #[inline(always)]
     fn sum_of(&self, k: usize, force: &[DVec3], torque: &[DVec3]) -> (DVec3, DVec3) {
-        let near = |p: usize| self.held[p / 8] >> (p % 8) & 1 == 1;
+        let near = |p: usize| lanes::bit(&self.held, p);
         let mut f = DVec3::ZERO;
         let mut t = DVec3::ZERO;
         // First the pairs where `k` is `j`: they come first in pair order. The force on `j` is

@@ -10,6 +10,9 @@ use rayon::prelude::*;
 /// Particles per parallel work unit; fixed so the output never depends on the thread count.
 const CHUNK: usize = 1024;
 
+/// The finest level of the grid (cells 2^-MAX_DEPTH of the coarsest).
+const MAX_DEPTH: u8 = 40;
+
 /// How a grid level finds the bucket of a cell.
 enum Slots {
     /// Row by row (x fastest) over the box of occupied cells from `lo`, `dims` cells wide:
@@ -102,24 +105,26 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
     if n < 2 {
         return Vec::new();
     }
-    let r_min = radius.iter().cloned().fold(f64::INFINITY, f64::min);
-    let base = 2.0 * r_min + skin;
-    let level_of = |r: f64| -> usize {
-        let mut l = 0;
-        let mut c = base;
-        while c < 2.0 * r + skin {
-            c *= 2.0;
-            l += 1;
+    // Level 0's cells hold the largest diameter plus the skin; each finer level halves them,
+    // and each particle lives on the finest whose cells still hold its own diameter plus the
+    // skin (so a near-monodisperse packing has one level whose cells fit its largest grain).
+    let r_max = radius.iter().cloned().fold(0.0, f64::max);
+    let top = 2.0 * r_max + skin;
+    let depth_of = |r: f64| -> u8 {
+        let (mut d, mut c) = (0, top);
+        while d < MAX_DEPTH && 0.5 * c >= 2.0 * r + skin {
+            c *= 0.5;
+            d += 1;
         }
-        l
+        d
     };
-    let lvl: Vec<u8> = radius.par_iter().map(|&r| level_of(r) as u8).collect();
-    let n_levels = lvl.iter().map(|&l| l as usize + 1).max().unwrap_or(1);
+    let depth: Vec<u8> = radius.par_iter().map(|&r| depth_of(r)).collect();
+    let n_levels = depth.iter().map(|&d| d as usize + 1).max().unwrap_or(1);
     let levels: Vec<Level> = (0..n_levels)
         .map(|l| {
-            let cell = base * (1u64 << l) as f64;
+            let cell = top * 0.5f64.powi(l as i32);
             let members: Vec<u32> = (0..n as u32)
-                .filter(|&i| lvl[i as usize] as usize == l)
+                .filter(|&i| depth[i as usize] as usize == l)
                 .collect();
             let member_cells: Vec<[i64; 3]> = members
                 .iter()
@@ -155,29 +160,42 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
         })
         .collect();
 
-    let chunks: Vec<Vec<(u32, u32)>> = (0..n)
-        .collect::<Vec<_>>()
-        .par_chunks(CHUNK)
-        .map(|idx| {
+    // Work units: runs of CHUNK items of one level, in the levels' item (cell) order, so that
+    // an item's own data and its neighbours' rows are read in sequence.
+    let units: Vec<(usize, usize)> = levels
+        .iter()
+        .enumerate()
+        .flat_map(|(l, level)| (0..level.items.len()).step_by(CHUNK).map(move |a| (l, a)))
+        .collect();
+    let chunks: Vec<Vec<(u32, u32)>> = units
+        .par_iter()
+        .map(|&(li, first)| {
+            let own = &levels[li];
             let mut out = Vec::new();
-            for &i in idx {
-                let (xi, ri, li) = (pos[i], radius[i], lvl[i] as usize);
-                for (l, level) in levels.iter().enumerate().skip(li) {
-                    let c = grid_cell(xi, level.cell);
-                    // The items of buckets `a..b` that lie in cell `q` (any cell when `None`).
+            for e in first..(first + CHUNK).min(own.items.len()) {
+                let (i, xi, ri) = (own.items[e], own.pos[e], own.radius[e]);
+                // Its own level and the coarser ones (lower depths) that hold particles.
+                let searched = levels[..=li].iter().enumerate();
+                for (l, level) in searched.filter(|(_, level)| !level.items.is_empty()) {
+                    // On its own level an item pairs only with the items after it, so that each
+                    // pair is found once and no index is compared; coarser levels are all
+                    // searched (their pairs with this item are found from this side only).
+                    let (from, c) = if l == li {
+                        (e + 1, own.cells[e])
+                    } else {
+                        (0, grid_cell(xi, level.cell))
+                    };
+                    // The items of buckets `a..b` from `from` that lie in cell `q` (any cell
+                    // when `None`).
                     let mut scan = |a: usize, b: usize, q: Option<[i64; 3]>| {
-                        for e in a..b {
-                            let j = level.items[e] as usize;
-                            if (l == li && j <= i) || q.is_some_and(|q| level.cells[e] != q) {
+                        for f in a.max(from)..b {
+                            if q.is_some_and(|q| level.cells[f] != q) {
                                 continue;
                             }
-                            let cut = ri + level.radius[e] + skin;
-                            if (xi - level.pos[e]).length_squared() < cut * cut {
-                                out.push(if i < j {
-                                    (i as u32, j as u32)
-                                } else {
-                                    (j as u32, i as u32)
-                                });
+                            let cut = ri + level.radius[f] + skin;
+                            if (xi - level.pos[f]).length_squared() < cut * cut {
+                                let j = level.items[f];
+                                out.push((i.min(j), i.max(j)));
                             }
                         }
                     };
@@ -228,8 +246,24 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
             out
         })
         .collect();
-    let mut pairs: Vec<(u32, u32)> = chunks.concat();
-    pairs.par_sort_unstable();
+    // Sorted by counting them into runs by first index, then sorting each run (a few pairs).
+    let mut start = vec![0u32; n + 1];
+    for &(a, _) in chunks.iter().flatten() {
+        start[a as usize + 1] += 1;
+    }
+    for k in 0..n {
+        start[k + 1] += start[k];
+    }
+    let mut pairs = vec![(0u32, 0u32); start[n] as usize];
+    let mut fill = start.clone();
+    for &(a, b) in chunks.iter().flatten() {
+        pairs[fill[a as usize] as usize] = (a, b);
+        fill[a as usize] += 1;
+    }
+    drop(chunks);
+    for run in start.windows(2) {
+        pairs[run[0] as usize..run[1] as usize].sort_unstable();
+    }
     pairs
 }
 

@@ -276,28 +276,41 @@ impl Reference {
     }
 }
 
-/// A pair of particle ids, smaller first.
-type PairKey = (ParticleHandle, ParticleHandle);
-
-/// Sorts `v` by key in place, keeping only the first entry of each key by position (entries
-/// before `n_first` come first); positions break the ties, so the unstable sort gives one answer.
-fn sort_first_wins<T: Copy + Send + Sync>(v: &mut Vec<(PairKey, T)>, n_first: usize) {
-    if v.len() == n_first {
-        // Keys are unique (one entry per old pair).
-        v.par_sort_unstable_by_key(|e| e.0);
-        return;
-    }
-    let mut order: Vec<(PairKey, u32)> =
-        v.iter().enumerate().map(|(k, e)| (e.0, k as u32)).collect();
-    order.par_sort_unstable();
-    order.dedup_by_key(|e| e.0);
-    *v = order.iter().map(|e| v[e.1 as usize]).collect();
+/// The particles' indices by their stable ids.
+enum IdIndex {
+    /// Indexed by id (`u32::MAX` where no particle has it): ids are handed out in sequence,
+    /// so they fill a compact range.
+    Dense(Vec<u32>),
+    /// `(id, index)` sorted by id, for ids too sparse to index.
+    Sorted(Vec<(ParticleHandle, u32)>),
 }
 
-/// Position of `key` in the sorted `list`, `u32::MAX` when absent.
-fn find_key<T>(list: &[(PairKey, T)], key: PairKey) -> u32 {
-    list.binary_search_by_key(&key, |e| e.0)
-        .map_or(u32::MAX, |k| k as u32)
+impl IdIndex {
+    fn new(ids: &[ParticleHandle]) -> Self {
+        let max = ids.iter().copied().max().unwrap_or(0);
+        if max < 4 * ids.len() as u64 + 65_536 {
+            let mut index = vec![u32::MAX; max as usize + 1];
+            for (k, &id) in ids.iter().enumerate() {
+                index[id as usize] = k as u32;
+            }
+            IdIndex::Dense(index)
+        } else {
+            let mut index: Vec<_> = ids.iter().zip(0..).map(|(&id, k)| (id, k)).collect();
+            index.par_sort_unstable();
+            IdIndex::Sorted(index)
+        }
+    }
+
+    /// The index of the particle with this id, if any.
+    fn get(&self, id: ParticleHandle) -> Option<u32> {
+        match self {
+            IdIndex::Dense(index) => index.get(id as usize).copied().filter(|&k| k != u32::MAX),
+            IdIndex::Sorted(index) => index
+                .binary_search_by_key(&id, |e| e.0)
+                .ok()
+                .map(|k| index[k].1),
+        }
+    }
 }
 
 /// The full history of a pair from its parts (`rolling` empty when off, `reference` if any).
@@ -431,44 +444,73 @@ impl ContactSet {
     /// Rebuilds the pair list from the current positions, carrying over the history of every
     /// pair that survives (matched by the particles' stable ids).
     pub fn rebuild(&mut self, particles: &ParticleSet, old_ids: &[ParticleHandle]) {
-        // Old histories worth keeping, keyed by ids: the tangential springs of every live
-        // contact (48 bytes each: this list is the largest allocation of a rebuild, so it is
-        // allocated once at its size and sorted in place), and, apart, the full histories of
-        // the few with a rolling spring or a reference overlap.
+        // Old histories worth keeping, keyed by the two particles' new indices, smaller first:
+        // the tangential springs of every live contact, compacted in place into the old list's
+        // first entries (`self.i`, `self.j`, `self.spring`: a rebuild allocates no list of
+        // them), and, apart, the full histories of the few with a rolling spring or a
+        // reference overlap.
+        let index = IdIndex::new(&particles.id);
+        let new_of: Vec<u32> = old_ids
+            .par_iter()
+            .map(|&id| index.get(id).unwrap_or(u32::MAX))
+            .collect();
         let with_rolling = !self.rolling.is_empty();
-        let live = self.live_histories().count();
-        let mut kept: Vec<(PairKey, Spring)> = Vec::with_capacity(live + self.seeded.len());
-        let mut extras: Vec<(PairKey, ContactHistory)> = Vec::new();
-        for (k, h, reference) in self.live_histories() {
-            let (ia, ib) = (old_ids[self.i[k] as usize], old_ids[self.j[k] as usize]);
-            let key = (ia.min(ib), ia.max(ib));
-            kept.push((key, self.spring[k]));
-            if h.rolling != DVec3::ZERO || reference.is_some_and(Reference::active) {
-                extras.push((key, h));
+        let mut extras: Vec<((u32, u32), ContactHistory)> = Vec::new();
+        let (mut kept, mut r) = (0, 0);
+        for k in 0..self.len() {
+            while r < self.references.len() && (self.references[r].pair as usize) < k {
+                r += 1;
             }
+            let reference = self.references.get(r).filter(|e| e.pair as usize == k);
+            let rolling = self.rolling.get(k).copied().unwrap_or(DVec3::ZERO);
+            let special = rolling != DVec3::ZERO || reference.is_some_and(Reference::active);
+            let (a, b) = (new_of[self.i[k] as usize], new_of[self.j[k] as usize]);
+            // At rest (a default history), or one of the two particles is gone.
+            if (!special && self.spring[k] == Spring::default()) || a == u32::MAX || b == u32::MAX {
+                continue;
+            }
+            let key = (a.min(b), a.max(b));
+            if special {
+                extras.push((key, assemble(&self.spring[k], Some(&rolling), reference)));
+            }
+            (self.i[kept], self.j[kept], self.spring[kept]) = (key.0, key.1, self.spring[k]);
+            kept += 1;
         }
-        let (n_kept, n_extras) = (kept.len(), extras.len());
-        for (key, h) in std::mem::take(&mut self.seeded) {
-            let spring = Spring {
+        drop(new_of);
+        let (mut kept_i, mut kept_j, mut kept_spring) = (
+            std::mem::take(&mut self.i),
+            std::mem::take(&mut self.j),
+            std::mem::take(&mut self.spring),
+        );
+        for v in [&mut kept_i, &mut kept_j] {
+            v.truncate(kept);
+        }
+        kept_spring.truncate(kept);
+        for ((ia, ib), h) in std::mem::take(&mut self.seeded) {
+            let (Some(a), Some(b)) = (index.get(ia), index.get(ib)) else {
+                continue;
+            };
+            kept_i.push(a.min(b));
+            kept_j.push(a.max(b));
+            kept_spring.push(Spring {
                 shear: h.shear,
                 tangential_stiffness: h.tangential_stiffness,
-            };
-            kept.push((key, spring));
-            extras.push((key, h));
+            });
+            extras.push(((a.min(b), a.max(b)), h));
         }
-        sort_first_wins(&mut kept, n_kept);
-        sort_first_wins(&mut extras, n_extras);
+        drop(index);
+        // Shrunk in place: the system remaps large blocks rather than copying them.
+        kept_i.shrink_to_fit();
+        kept_j.shrink_to_fit();
+        kept_spring.shrink_to_fit();
         // Free the old list before the new one is built: it would double the peak memory.
         for v in [
-            &mut self.i,
-            &mut self.j,
             &mut self.first_start,
             &mut self.second_start,
             &mut self.second,
         ] {
             *v = Vec::new();
         }
-        self.spring = Vec::new();
         self.rolling = Vec::new();
         self.references = Vec::new();
         self.force = Vec::new();
@@ -477,80 +519,68 @@ impl ContactSet {
 
         let pairs = detection::find_pairs(&particles.pos, &particles.radius, self.skin);
         debug_assert!(pairs.is_sorted(), "the index needs pairs sorted by (i, j)");
-        let ids = &particles.id;
-        let key = |&(a, b): &(u32, u32)| {
-            let (ia, ib) = (ids[a as usize], ids[b as usize]);
-            (ia.min(ib), ia.max(ib))
-        };
-        // Each new pair takes its old spring, if it had one (a new contact starts at rest).
-        self.spring = pairs
-            .par_iter()
-            .map(|pair| {
-                let k = find_key(&kept, key(pair)) as usize;
-                kept.get(k).map(|e| e.1).unwrap_or_default()
-            })
-            .collect();
-        drop(kept);
-        let extra = |pair: &(u32, u32)| -> ContactHistory {
-            if extras.is_empty() {
-                return ContactHistory::default();
-            }
-            extras
-                .get(find_key(&extras, key(pair)) as usize)
-                .map(|e| e.1)
-                .unwrap_or_default()
-        };
-        if with_rolling {
-            self.rolling = pairs.par_iter().map(|pair| extra(pair).rolling).collect();
-        }
-        if !extras.is_empty() {
-            self.references = pairs
-                .iter()
-                .enumerate()
-                .filter_map(|(p, pair)| {
-                    let h = extra(pair);
-                    let r = Reference {
-                        pair: p as u32,
-                        delta_ref: h.delta_ref,
-                        delta_ref_step: h.delta_ref_step,
-                        capped: h.capped,
-                    };
-                    r.active().then_some(r)
-                })
-                .collect();
-        }
-        drop(extras);
         self.i = pairs.iter().map(|p| p.0).collect();
         self.j = pairs.iter().map(|p| p.1).collect();
         let np = pairs.len();
         drop(pairs);
+        (self.first_start, self.second_start, self.second) =
+            pair_index(&self.i, &self.j, particles.len());
+        // The position of pair `(a, b)`, `a < b`, in the new list: in `a`'s run of pairs as
+        // first particle, whose second particles are sorted.
+        let (first_start, j) = (&self.first_start, &self.j);
+        let position = |(a, b): (u32, u32)| -> Option<usize> {
+            let run = first_start[a as usize] as usize..first_start[a as usize + 1] as usize;
+            let at = j[run.clone()].binary_search(&b).ok()?;
+            Some(run.start + at)
+        };
+        // Each surviving pair takes its old spring (a new contact starts at rest). The first
+        // entry of a pair wins, so the entries are written last to first; they come in the old
+        // list's order, which the spatial sort keeps nearly as it was, so the writes run
+        // through the new list nearly in order.
+        self.spring = vec![Spring::default(); np];
+        for ((&a, &b), &spring) in kept_i.iter().zip(&kept_j).zip(&kept_spring).rev() {
+            if let Some(p) = position((a, b)) {
+                self.spring[p] = spring;
+            }
+        }
+        drop((kept_i, kept_j, kept_spring));
+        // The stable sort keeps the first entry of each pair first.
+        let mut found: Vec<(usize, ContactHistory)> = extras
+            .iter()
+            .filter_map(|&(key, h)| Some((position(key)?, h)))
+            .collect();
+        drop(extras);
+        found.sort_by_key(|e| e.0);
+        found.dedup_by_key(|e| e.0);
+        if with_rolling {
+            self.rolling = vec![DVec3::ZERO; np];
+            for &(p, h) in &found {
+                self.rolling[p] = h.rolling;
+            }
+        }
+        self.references = found
+            .iter()
+            .filter_map(|&(p, h)| {
+                let r = Reference {
+                    pair: p as u32,
+                    delta_ref: h.delta_ref,
+                    delta_ref_step: h.delta_ref_step,
+                    capped: h.capped,
+                };
+                r.active().then_some(r)
+            })
+            .collect();
         self.force = vec![DVec3::ZERO; np];
         // Zeroed by the system, page by page as they are first written: with one thread
         // none are, with more only those of boundary particles and taken chunks.
         self.torque = bytemuck::zeroed_vec(2 * np);
         self.normal_force = vec![0.0; np];
 
-        (self.first_start, self.second_start, self.second) =
-            pair_index(&self.i, &self.j, particles.len());
         self.index_checked = Some(np);
         self.reference_pos = particles.pos.clone();
         self.totals = vec![PairTotals::default(); np.div_ceil(PAIR_CHUNK)];
         self.held = vec![u8::MAX; np.div_ceil(8)];
         self.rebuilds += 1;
-    }
-
-    /// The pairs whose history is not the default, in pair order: index, full history and
-    /// reference overlap (if any).
-    fn live_histories(&self) -> impl Iterator<Item = (usize, ContactHistory, Option<&Reference>)> {
-        let mut r = 0;
-        (0..self.len()).filter_map(move |k| {
-            while r < self.references.len() && (self.references[r].pair as usize) < k {
-                r += 1;
-            }
-            let reference = self.references.get(r).filter(|e| e.pair as usize == k);
-            let h = assemble(&self.spring[k], self.rolling.get(k), reference);
-            (h != ContactHistory::default()).then_some((k, h, reference))
-        })
     }
 
     /// Makes the next [`ContactSet::needs_rebuild`] answer yes.
@@ -1131,6 +1161,84 @@ mod tests {
                     f(k, item.take().expect("once"), false);
                 }
             }
+        }
+    }
+
+    /// A rebuild hands every surviving pair the history it had, found by the two particles'
+    /// ids: through a renumbering and the loss of a particle, with ids that fill a compact range
+    /// and ids too sparse to index; a seeded history loses to the pair's own, and seeds a pair
+    /// that had none.
+    #[test]
+    fn a_rebuild_carries_each_history_to_the_same_two_particles() {
+        for sparse in [false, true] {
+            // A 4 × 4 × 4 block of overlapping grains: every neighbour is a candidate pair.
+            let mut p = ParticleSet::default();
+            for k in 0..64 {
+                let c = DVec3::new((k % 4) as f64, (k / 4 % 4) as f64, (k / 16) as f64);
+                p.push(c * 1.9e-3, 1e-3, 2650.0);
+            }
+            if sparse {
+                for id in &mut p.id {
+                    *id = *id * 1_000_003 + 7;
+                }
+            }
+            let mut c = ContactSet::new(2e-4);
+            c.rebuild(&p, &p.id);
+            // Histories on every third pair; rolling springs and reference overlaps on some.
+            c.rolling = vec![DVec3::ZERO; c.len()];
+            let mut old = std::collections::BTreeMap::new();
+            for k in (0..c.len()).step_by(3) {
+                let x = k as f64;
+                c.spring[k] = Spring {
+                    shear: DVec3::new(x, -x, 0.5) * 1e-6,
+                    tangential_stiffness: 1e3 + x,
+                };
+                if k % 2 == 0 {
+                    c.rolling[k] = DVec3::new(0.0, 0.0, x + 1.0);
+                }
+                if k % 5 == 0 {
+                    c.references.push(Reference {
+                        pair: k as u32,
+                        delta_ref: 1e-6 * (x + 1.0),
+                        delta_ref_step: 1e-8,
+                        capped: k % 10 == 0,
+                    });
+                }
+            }
+            for k in (0..c.len()).step_by(3) {
+                let (a, b) = (p.id[c.i[k] as usize], p.id[c.j[k] as usize]);
+                old.insert((a.min(b), a.max(b)), c.history(k));
+            }
+            // Seeds: one on a pair with its own history (which wins), one on a pair without.
+            let key = |k: usize| {
+                let (a, b) = (p.id[c.i[k] as usize], p.id[c.j[k] as usize]);
+                (a.min(b), a.max(b))
+            };
+            let seed = ContactHistory {
+                delta_ref: 3e-6,
+                delta_ref_step: 1e-7,
+                ..Default::default()
+            };
+            let (with, without) = (key(0), key(1));
+            c.seeded = vec![(with, seed), (without, seed)];
+            old.insert(without, seed);
+            // Renumbered (reversed) and one particle gone.
+            let old_ids = p.id.clone();
+            let gone = p.id[21];
+            p.permute(&(0..64).rev().collect::<Vec<_>>());
+            p.retain(&p.id.iter().map(|&id| id != gone).collect::<Vec<_>>());
+            c.rebuild(&p, &old_ids);
+            let mut carried = 0;
+            for k in 0..c.len() {
+                let (a, b) = (p.id[c.i[k] as usize], p.id[c.j[k] as usize]);
+                assert!(a != gone && b != gone);
+                let want = old.get(&(a.min(b), a.max(b))).copied().unwrap_or_default();
+                assert_eq!(c.history(k), want, "pair {k} of ids {a} and {b}");
+                carried += usize::from(want != ContactHistory::default());
+            }
+            let lost = old.keys().filter(|&&(a, b)| a == gone || b == gone).count();
+            assert!(lost > 0, "the lost particle had histories");
+            assert_eq!(carried, old.len() - lost, "every other history survived");
         }
     }
 

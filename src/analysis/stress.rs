@@ -35,6 +35,10 @@ pub struct ParticleStressState {
 pub fn particle_stress_states(w: &World) -> Vec<ParticleStressState> {
     let p = &w.particles;
     let c = &w.contacts;
+    debug_assert!(
+        !c.results_stale(),
+        "per-pair results read after a sums-only stage"
+    );
     (0..p.len())
         .into_par_iter()
         .map(|k| {

@@ -309,6 +309,10 @@ impl RunOutput {
         )?;
         // Force chains: touching pairs and wall contacts.
         let c = &w.contacts;
+        debug_assert!(
+            !c.results_stale(),
+            "per-pair results read after a sums-only stage"
+        );
         let (mut ends, mut fnorm, mut ftan, mut force, mut wall) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for k in 0..c.len() {

@@ -194,7 +194,11 @@ pub fn run_bench(
     steps: usize,
     threads: usize,
 ) -> Result<BenchResult, crate::dem::DemFault> {
-    crate::dem::step::with_busy_workers(|| run_bench_here(w, warmup, steps, threads))
+    // As the peers, the bench reads no per-pair result: the pair stage keeps only the sums.
+    let sums_only = std::mem::replace(&mut w.contacts.sums_only, true);
+    let ran = crate::dem::step::with_busy_workers(|| run_bench_here(w, warmup, steps, threads));
+    w.contacts.sums_only = sums_only;
+    ran
 }
 
 fn run_bench_here(

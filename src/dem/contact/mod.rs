@@ -20,10 +20,20 @@ use rayon::prelude::*;
 /// Pairs per parallel work unit of the force stage; fixed so sums never depend on threads.
 pub const PAIR_CHUNK: usize = 2048;
 
+/// The results of the chunk of pairs a thread evaluates and sums at once that need not be
+/// kept: torques (two per pair), and forces and normal forces when the stage keeps only sums.
+struct Scratch {
+    torque: Vec<DVec3>,
+    force: Vec<DVec3>,
+    normal_force: Vec<f64>,
+}
+
 thread_local! {
-    /// The torques of the chunk of pairs a thread evaluates and sums at once (two per pair).
-    static SCRATCH: std::cell::RefCell<Vec<DVec3>> =
-        std::cell::RefCell::new(vec![DVec3::ZERO; 2 * PAIR_CHUNK]);
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch {
+        torque: vec![DVec3::ZERO; 2 * PAIR_CHUNK],
+        force: vec![DVec3::ZERO; PAIR_CHUNK],
+        normal_force: vec![0.0; PAIR_CHUNK],
+    });
 }
 
 /// Bytes the pair stage reads and writes per candidate pair, step after step: its two particle
@@ -152,7 +162,7 @@ unsafe fn scatter(
     torque: &[DVec3],
     boundary: &[u64],
     sums: &Sums,
-    store: Option<&mut [DVec3]>,
+    store: Option<Stored>,
 ) {
     // SAFETY: the caller's contract. With one thread there are no boundary particles, and
     // then a build without their tests runs.
@@ -163,6 +173,14 @@ unsafe fn scatter(
             scatter_with::<true>(i, j, near, force, torque, boundary, sums, store)
         }
     }
+}
+
+/// Where [`scatter`] stores the results of the pairs of boundary particles, which the gather
+/// reads back: the chunk's entries of [`ContactSet::torque`], and of [`ContactSet::force`] when
+/// the chunk's forces went to a scratch row.
+struct Stored<'a> {
+    torque: &'a mut [DVec3],
+    force: Option<&'a mut [DVec3]>,
 }
 
 /// [`scatter`], testing for boundary particles where `BOUNDARY`.
@@ -179,7 +197,7 @@ unsafe fn scatter_with<const BOUNDARY: bool>(
     torque: &[DVec3],
     boundary: &[u64],
     sums: &Sums,
-    mut store: Option<&mut [DVec3]>,
+    mut store: Option<Stored>,
 ) {
     let n = i.len();
     assert!(
@@ -201,8 +219,11 @@ unsafe fn scatter_with<const BOUNDARY: bool>(
             let f = force[k];
             for (side, particle, fs) in [(2 * k, a, f), (2 * k + 1, b, -f)] {
                 if BOUNDARY && is_set(boundary, particle) {
-                    if let Some(st) = store.as_deref_mut() {
-                        st[side] = torque[side];
+                    if let Some(st) = store.as_mut() {
+                        st.torque[side] = torque[side];
+                        if let Some(stored) = st.force.as_deref_mut() {
+                            stored[k] = f;
+                        }
                     }
                 } else {
                     // SAFETY: a particle of the list, so it has sums, and not a boundary one,
@@ -382,6 +403,17 @@ pub struct ContactSet {
     /// rest, so a caller that grows radii by at most `growth_allowance / 2` between forced
     /// rebuilds misses no pair.
     pub growth_allowance: f64,
+    /// When set, the pair stages keep only the per-particle sums: [`ContactSet::force`] and
+    /// [`ContactSet::normal_force`] are left stale (past them the readers of per-pair
+    /// results, such as stress and contact output, must run a stage with it unset first).
+    /// Out of the cache their stores cost a tenth of the stage. Off by default.
+    #[serde(skip)]
+    pub sums_only: bool,
+    /// A stage ran with [`ContactSet::sums_only`] since the per-pair results were last all
+    /// stored: the next stage that stores them clears them first (the pairs that parted
+    /// meanwhile must read zero).
+    #[serde(skip)]
+    results_stale: bool,
     totals: Vec<PairTotals>,
     /// [`lanes::Chunk::held`]'s bits, all pairs: set at a rebuild, then the overlapping pairs
     /// of the last stage (derived, so not saved: a list read from a checkpoint starts all set).
@@ -575,6 +607,7 @@ impl ContactSet {
         // none are, with more only those of boundary particles and taken chunks.
         self.torque = bytemuck::zeroed_vec(2 * np);
         self.normal_force = vec![0.0; np];
+        self.results_stale = false;
 
         self.index_checked = Some(np);
         self.reference_pos = particles.pos.clone();
@@ -668,7 +701,8 @@ impl ContactSet {
         )
     }
 
-    /// The pair force stage: evaluates every candidate pair, stores its force, and returns the
+    /// The pair force stage: evaluates every candidate pair, stores its force (unless
+    /// [`ContactSet::sums_only`]), and returns the
     /// step's totals (summed in a fixed order). `reference_force_cap` (N) bounds the force that
     /// capped decaying reference overlaps may build.
     ///
@@ -766,6 +800,19 @@ impl ContactSet {
         });
         let sums = Sums::new(force_sums, torque_sums);
         let prefetch = self.out_of_cache();
+        let sums_only = self.sums_only;
+        if !sums_only && std::mem::take(&mut self.results_stale) {
+            let stale: Vec<_> = self
+                .force
+                .chunks_mut(PAIR_CHUNK)
+                .zip(self.normal_force.chunks_mut(PAIR_CHUNK))
+                .collect();
+            for_each_affine(stale, |_, (f, fnm)| {
+                f.fill(DVec3::ZERO);
+                fnm.fill(0.0);
+            });
+        }
+        self.results_stale |= sums_only;
         // Each chunk's reference overlaps, as disjoint mutable slices.
         let mut refs: Vec<&mut [Reference]> = Vec::with_capacity(self.totals.len());
         let mut rest = self.references.as_mut_slice();
@@ -805,13 +852,36 @@ impl ContactSet {
                 let base = c * PAIR_CHUNK;
                 let n = spring.len();
                 // The chunk's own thread sums its results as it goes, so their torques need
-                // only a scratch row; another thread stores them all, to be summed after the
-                // stage (they come last in their share, see `for_each_owned`).
+                // only a scratch row (and their forces too, when only sums are kept); another
+                // thread stores them all, to be summed after the stage (they come last in
+                // their share, see `for_each_owned`).
                 SCRATCH.with_borrow_mut(|scratch| {
-                    let (torque, store) = if owned {
-                        (&mut scratch[..2 * n], Some(stored))
-                    } else {
-                        (stored, None)
+                    let (torque, force, fnm, store) = match (owned, sums_only) {
+                        (false, _) => (stored, force, fnm, None),
+                        (true, false) => {
+                            let store = Stored {
+                                torque: stored,
+                                force: None,
+                            };
+                            (&mut scratch.torque[..2 * n], force, fnm, Some(store))
+                        }
+                        (true, true) => {
+                            let store = Stored {
+                                torque: stored,
+                                force: Some(force),
+                            };
+                            let Scratch {
+                                torque,
+                                force,
+                                normal_force,
+                            } = scratch;
+                            (
+                                &mut torque[..2 * n],
+                                &mut force[..n],
+                                &mut normal_force[..n],
+                                Some(store),
+                            )
+                        }
                     };
                     let mut ch = Chunk {
                         p,
@@ -864,12 +934,20 @@ impl ContactSet {
         sum
     }
 
+    /// True while [`ContactSet::force`] and [`ContactSet::normal_force`] are stale: a pair
+    /// stage ran with [`ContactSet::sums_only`] since they were last all stored.
+    pub fn results_stale(&self) -> bool {
+        self.results_stale
+    }
+
     /// Sum of the pair forces acting on particle `k` in the last pair stage, N, in pair order.
     ///
     /// # Panics
-    /// If the list was not checked by a pair stage since it was read from a checkpoint.
+    /// If the list was not checked by a pair stage since it was read from a checkpoint, or
+    /// the per-pair results are stale ([`ContactSet::results_stale`]).
     pub fn pair_force_sum(&self, k: usize) -> DVec3 {
         let np = self.index_checked.expect("a pair stage must run first");
+        assert!(!self.results_stale, "the last pair stage kept only sums");
         self.sum_of(k, &self.force[..np], &self.torque[..2 * np]).0
     }
 
@@ -1289,11 +1367,19 @@ mod tests {
                 taken: 4,
             },
         ];
-        let mut sets: Vec<ContactSet> = runners.iter().map(|_| base.clone()).collect();
+        // Each runner twice: storing every pair's results, and keeping only the sums but at
+        // the last step (which must then store the same results).
+        let runs: Vec<(&Taken, bool)> = runners
+            .iter()
+            .flat_map(|r| [(r, false), (r, true)])
+            .collect();
+        let mut sets: Vec<ContactSet> = runs.iter().map(|_| base.clone()).collect();
         let n = p.len();
-        for step in 0..3 {
+        let steps = 4;
+        for step in 0..steps {
             let mut results = Vec::new();
-            for (r, c) in runners.iter().zip(&mut sets) {
+            for (&(r, sums_only), c) in runs.iter().zip(&mut sets) {
+                c.sums_only = sums_only && step + 1 < steps;
                 // What the sums held before must not matter.
                 let (mut f, mut t) = (vec![DVec3::X; n], vec![DVec3::Y; n]);
                 c.compute_forces_by(r, &p, &params, 1e-7, 0.0, &mut f, &mut t);
@@ -1306,11 +1392,20 @@ mod tests {
                 results.push((f, t, c.boundary_list.len()));
             }
             let (f0, t0, _) = &results[0];
-            for ((f, t, boundary), r) in results.iter().zip(&runners) {
-                let what = format!("step {step}: {} threads, {} taken", r.threads, r.taken);
+            for (((f, t, boundary), (r, sums_only)), c) in results.iter().zip(&runs).zip(&sets) {
+                let what = format!(
+                    "step {step}: {} threads, {} taken, sums only {sums_only}",
+                    r.threads, r.taken
+                );
                 assert!(f == f0 && t == t0, "{what}");
                 // With several shares the gather sums the boundary particles.
                 assert_eq!(*boundary > 0, r.threads > 1, "{what}");
+                assert_eq!(c.results_stale(), c.sums_only, "{what}");
+                if step + 1 == steps {
+                    // Pairs that parted while only sums were kept read zero again.
+                    assert!(c.force == sets[0].force, "{what}");
+                    assert!(c.normal_force == sets[0].normal_force, "{what}");
+                }
             }
             // The sums are those of the stored pair forces, in pair order.
             for k in (0..n).step_by(97) {

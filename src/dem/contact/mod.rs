@@ -522,13 +522,14 @@ impl ContactSet {
             let (Some(a), Some(b)) = (index.get(ia), index.get(ib)) else {
                 continue;
             };
-            kept_i.push(a.min(b));
-            kept_j.push(a.max(b));
+            let key = (a.min(b), a.max(b));
+            kept_i.push(key.0);
+            kept_j.push(key.1);
             kept_spring.push(Spring {
                 shear: h.shear,
                 tangential_stiffness: h.tangential_stiffness,
             });
-            extras.push(((a.min(b), a.max(b)), h));
+            extras.push((key, h));
         }
         drop(index);
         // Shrunk in place: the system remaps large blocks rather than copying them.
@@ -856,32 +857,24 @@ impl ContactSet {
                 // thread stores them all, to be summed after the stage (they come last in
                 // their share, see `for_each_owned`).
                 SCRATCH.with_borrow_mut(|scratch| {
-                    let (torque, force, fnm, store) = match (owned, sums_only) {
-                        (false, _) => (stored, force, fnm, None),
-                        (true, false) => {
-                            let store = Stored {
-                                torque: stored,
-                                force: None,
-                            };
-                            (&mut scratch.torque[..2 * n], force, fnm, Some(store))
-                        }
-                        (true, true) => {
-                            let store = Stored {
-                                torque: stored,
-                                force: Some(force),
-                            };
-                            let Scratch {
-                                torque,
-                                force,
-                                normal_force,
-                            } = scratch;
-                            (
-                                &mut torque[..2 * n],
-                                &mut force[..n],
-                                &mut normal_force[..n],
-                                Some(store),
-                            )
-                        }
+                    let (torque, force, fnm, store) = if owned {
+                        let Scratch {
+                            torque,
+                            force: scratch_force,
+                            normal_force: scratch_fnm,
+                        } = scratch;
+                        let (force, fnm, kept_force) = if sums_only {
+                            (&mut scratch_force[..n], &mut scratch_fnm[..n], Some(force))
+                        } else {
+                            (force, fnm, None)
+                        };
+                        let store = Stored {
+                            torque: stored,
+                            force: kept_force,
+                        };
+                        (&mut torque[..2 * n], force, fnm, Some(store))
+                    } else {
+                        (stored, force, fnm, None)
                     };
                     let mut ch = Chunk {
                         p,

@@ -436,6 +436,10 @@ fn crushing_run_is_identical_on_one_and_two_threads() {
     c.sample.preparation_attempts = 1;
     c.crushing.sigma_ref_pa = 8e6;
     c.crushing.sibling_decay_steps = 2000;
+    // Not a multiple of the equilibrium checks' interval: between those, the pair stages keep
+    // only the per-particle sums, and the crushing checks in between must still read the
+    // per-pair results of their own step (stress asserts that they are not stale).
+    c.crushing.check_interval = 1250;
     c.loading.stages_pa = vec![1e5, 4e6];
     c.solver.gravity_m_s2 = 0.0;
     let g = GradingCurve::uniform(c.sample.grading.d_min_m, c.sample.grading.d_max_m);

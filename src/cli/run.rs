@@ -268,6 +268,7 @@ fn continue_run(
         .and_then(|e| e.downcast_ref::<StageError>())
         .is_some_and(|e| !matches!(e, StageError::Stopped(_) | StageError::NotConverged { .. }));
     if fault {
+        test.world.refresh_pair_results();
         output
             .write_fault_snapshot(&test.world)
             .map_err(Failure::run)?;

@@ -473,10 +473,35 @@ impl World {
         self.wall_contacts.renumber(&new_index, order.len());
     }
 
-    fn compute_pair_forces(&mut self, dt: f64) {
-        // Decaying fragment contacts may push no harder than a fraction of a typical contact now.
+    /// Makes the per-pair results ([`ContactSet::force`], [`ContactSet::normal_force`]) those of
+    /// the present state again after pair stages that kept only sums
+    /// ([`ContactSet::sums_only`]), for a snapshot of a state that is not stepped on after it
+    /// (a fault). They are evaluated anew with no time increment: the springs are not advanced
+    /// but are turned into the present contact planes, reference overlaps decay one step more,
+    /// and the dashpots see the velocities after the step's second half kick, so they differ a
+    /// little from the forces of the step itself. The per-particle sums, the totals and the
+    /// energy ledger are left as they are.
+    pub fn refresh_pair_results(&mut self) {
+        if !self.contacts.results_stale() {
+            return;
+        }
+        let n = self.particles.len();
+        let (mut f, mut t) = (vec![DVec3::ZERO; n], vec![DVec3::ZERO; n]);
+        let keep = std::mem::replace(&mut self.contacts.sums_only, false);
+        let cap = self.reference_force_cap();
+        self.contacts
+            .compute_forces(&self.particles, &self.pair_params, 0.0, cap, &mut f, &mut t);
+        self.contacts.sums_only = keep;
+    }
+
+    /// Decaying fragment contacts may push no harder than a fraction of a typical contact now, N.
+    fn reference_force_cap(&self) -> f64 {
         let mean_force = self.last.pairs.force_sum_n / self.last.pairs.touching.max(1) as f64;
-        let cap = self.reference_force_fraction * mean_force;
+        self.reference_force_fraction * mean_force
+    }
+
+    fn compute_pair_forces(&mut self, dt: f64) {
+        let cap = self.reference_force_cap();
         self.last.pairs = self.contacts.compute_forces(
             &self.particles,
             &self.pair_params,

@@ -340,6 +340,12 @@ pub fn run_stage(
             .servo
             .velocity(target_pa, sigma_top, w.last.wall_stiffness[TOP], area, dt);
         w.walls[TOP].velocity = DVec3::new(0.0, 0.0, vz);
+        // Only the checks read per-pair results (particle stress for crushing, records,
+        // checkpoints): the other steps' pair stages keep only the per-particle sums, which are
+        // the same bits. A fault between checks refreshes them for its snapshot.
+        let next = steps + 1;
+        w.contacts.sums_only = !(next.is_multiple_of(ctl.check_interval)
+            || (ctl.crush_interval > 0 && next.is_multiple_of(ctl.crush_interval)));
         w.step()?;
         steps += 1;
         // Grains replaced at this step have no contacts until the next force evaluation:

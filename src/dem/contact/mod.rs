@@ -406,7 +406,8 @@ pub struct ContactSet {
     /// When set, the pair stages keep only the per-particle sums: [`ContactSet::force`] and
     /// [`ContactSet::normal_force`] are left stale (past them the readers of per-pair
     /// results, such as stress and contact output, must run a stage with it unset first).
-    /// Out of the cache their stores cost a tenth of the stage. Off by default.
+    /// Out of the cache their stores cost a tenth of the stage. Off by default; the bench sets
+    /// it, and an oedometer stage sets it on every step but those of its checks.
     #[serde(skip)]
     pub sums_only: bool,
     /// A stage ran with [`ContactSet::sums_only`] since the per-pair results were last all

@@ -14,9 +14,11 @@ use std::time::{Duration, Instant};
 /// Particles per parallel work unit of the per-particle stages; fixed so every sum is
 /// taken in the same order on any number of threads.
 pub const PARTICLE_CHUNK: usize = 512;
-/// Worlds with at least this many particles are sorted along a space-filling curve at each
-/// Verlet-list rebuild; smaller ones fit the caches unsorted.
-pub const SORT_MIN_PARTICLES: usize = 4096;
+/// Worlds of at least one chunk of particles are sorted along a space-filling curve at each
+/// Verlet-list rebuild. Small worlds would fit the caches unsorted, but their pairs then reach
+/// across the whole list: on 2 threads most of their particles had pairs in both threads'
+/// shares, whose sums are made again after the pair stage.
+pub const SORT_MIN_PARTICLES: usize = PARTICLE_CHUNK;
 /// Most walls a world may have.
 pub const MAX_WALLS: usize = 8;
 

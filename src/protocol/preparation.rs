@@ -15,7 +15,7 @@
 use super::oedometer::{
     Cell, StageControl, StageError, StageProgress, StageResume, TOP, run_stage, top_height,
 };
-use crate::dem::{ParticleSet, SolverParameters, World};
+use crate::dem::{ParticleHandle, ParticleSet, SolverParameters, World};
 use crate::math::DVec3;
 use rand::{Rng, RngExt};
 use std::f64::consts::PI;
@@ -86,7 +86,9 @@ pub fn random_placement<R: Rng + ?Sized>(
 
 /// Grows every radius from `start_scale` to 1 over `steps` time steps (masses are those of the
 /// full size throughout), rebuilding the contact list whenever the growth could use up the
-/// part of the skin reserved for it. `before_step` runs before every step (the servo).
+/// part of the skin reserved for it. `full_radius` (m) is in the particles' order at the call;
+/// each radius follows its particle by id, as the world reorders them at its rebuilds
+/// ([`World::spatial_sort_min`]). `before_step` runs before every step (the servo).
 pub fn grow_radii(
     w: &mut World,
     full_radius: &[f64],
@@ -94,13 +96,38 @@ pub fn grow_radii(
     steps: usize,
     before_step: &mut dyn FnMut(&mut World),
 ) -> Result<(), crate::dem::DemFault> {
+    assert_eq!(
+        full_radius.len(),
+        w.particles.len(),
+        "one radius per particle"
+    );
     let r_max = full_radius.iter().cloned().fold(0.0, f64::max);
+    let mut by_id: Vec<(ParticleHandle, f64)> = w
+        .particles
+        .id
+        .iter()
+        .copied()
+        .zip(full_radius.iter().copied())
+        .collect();
+    by_id.sort_unstable_by_key(|e| e.0);
+    // In the particles' order, made again only after a rebuild has reordered them.
+    let mut full: Vec<f64> = full_radius.to_vec();
+    let mut order_of = w.particles.id.clone();
     let allowance = 0.5 * w.solver.skin;
     w.contacts.growth_allowance = allowance;
     let mut scale_at_rebuild = start_scale;
     for s in 1..=steps {
         let scale = start_scale + (1.0 - start_scale) * s as f64 / steps as f64;
-        for (r, &rf) in w.particles.radius.iter_mut().zip(full_radius) {
+        if w.particles.id != order_of {
+            for (rf, id) in full.iter_mut().zip(&w.particles.id) {
+                let k = by_id
+                    .binary_search_by_key(id, |e| e.0)
+                    .expect("growth keeps the particle set");
+                *rf = by_id[k].1;
+            }
+            order_of.clone_from(&w.particles.id);
+        }
+        for (r, &rf) in w.particles.radius.iter_mut().zip(&full) {
             *r = rf * scale;
         }
         if (scale - scale_at_rebuild) * r_max > 0.5 * allowance {
@@ -334,4 +361,56 @@ pub fn prepare(
         attempts: tried,
         steps,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::protocol::bench::{PEER_DENSITY_KG_M3, peer_contact_law};
+
+    /// The world sorts its particles at its rebuilds; the growth must keep giving each grain
+    /// its own size (a growth by index gave sorted grains the sizes of others).
+    #[test]
+    fn growth_keeps_each_radius_with_its_grain_when_the_world_reorders() {
+        let n = 300;
+        let full: Vec<f64> = (0..n).map(|k| [0.6e-3, 0.4e-3, 0.5e-3][k % 3]).collect();
+        let scale = 0.6;
+        let small: Vec<f64> = full.iter().map(|r| r * scale).collect();
+        let (cell_r, h) = (5e-3, 8e-3);
+        let pos = random_placement(&small, cell_r, h, &mut crate::math::stream(1, 0, 1))
+            .expect("room for the grains");
+        let mut p = ParticleSet::default();
+        for (x, &r) in pos.iter().zip(&full) {
+            p.push(*x, r, PEER_DENSITY_KG_M3);
+        }
+        p.radius.clone_from(&small);
+        let law = peer_contact_law();
+        let cell = Cell {
+            radius_m: cell_r,
+            ring: law,
+            platen: law,
+        };
+        let solver = SolverParameters {
+            dt: 2e-7,
+            gravity: DVec3::ZERO,
+            local_damping: 0.7,
+            skin: 0.1 * 0.4e-3,
+        };
+        let mut w = World::new(p, cell.walls(h), law, solver);
+        // Sorted at every rebuild, however small.
+        w.spatial_sort_min = 0;
+        grow_radii(&mut w, &full, scale, 200, &mut |_| {}).expect("finite");
+        assert!(
+            w.particles.id.windows(2).any(|e| e[0] > e[1]),
+            "the world reordered its grains during the growth"
+        );
+        for (k, &id) in w.particles.id.iter().enumerate() {
+            assert_eq!(w.particles.radius[k], full[id as usize], "grain id {id}");
+            let m = PEER_DENSITY_KG_M3 * crate::dem::particles::sphere_volume(full[id as usize]);
+            assert_eq!(
+                w.particles.mass[k], m,
+                "grain id {id}: mass of its own size"
+            );
+        }
+    }
 }

@@ -880,17 +880,32 @@ fn spatial_sorting_changes_only_the_rounding() {
     // A shuffled start, so the sort has work to do (the packing file is in layer order).
     let n = plain.particles.len();
     let order: Vec<usize> = (0..n).map(|k| (k * 7919) % n).collect();
-    for w in [&mut sorted, &mut plain] {
+    let mut new_index = vec![None; n];
+    for (new, &old) in order.iter().enumerate() {
+        new_index[old] = Some(new as u32);
+    }
+    let shuffle = |w: &mut grainbreak::dem::World| {
         w.particles.permute(&order);
         w.force = order.iter().map(|&k| w.force[k]).collect();
         w.torque = order.iter().map(|&k| w.torque[k]).collect();
+        w.wall_contacts.renumber(&new_index, n);
         w.contacts.invalidate();
         w.update_neighbours();
-    }
+    };
+    shuffle(&mut sorted);
+    shuffle(&mut plain);
     assert_ne!(
         sorted.particles.id, plain.particles.id,
         "the sort renumbered the particles"
     );
+    for _ in 0..400 {
+        sorted.step().expect("finite");
+        plain.step().expect("finite");
+    }
+    // Shuffled again once the tangential springs are loaded: the pairs whose two particles
+    // change places in the order (in both worlds, differently) must turn their springs round.
+    shuffle(&mut sorted);
+    shuffle(&mut plain);
     for _ in 0..400 {
         sorted.step().expect("finite");
         plain.step().expect("finite");

@@ -352,6 +352,19 @@ fn assemble(
     }
 }
 
+/// A pair's tangential spring and rolling spring for its two particles in the order given
+/// (`swap`: the other way round). Both are the first particle's relative to the second (its
+/// slip, its relative rotation), so a pair whose particles change places in the order, as a
+/// spatial sort may make them, turns them around.
+fn turned(spring: Spring, rolling: DVec3, swap: bool) -> (Spring, DVec3) {
+    if swap {
+        let shear = -spring.shear;
+        (Spring { shear, ..spring }, -rolling)
+    } else {
+        (spring, rolling)
+    }
+}
+
 /// The Verlet list of candidate pairs and everything stored per pair (struct of arrays).
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct ContactSet {
@@ -396,8 +409,9 @@ pub struct ContactSet {
     pub skin: f64,
     /// Number of rebuilds so far.
     pub rebuilds: u64,
-    /// Histories to give to pairs (keyed by the two ids, smaller first) at the next rebuild:
-    /// the reference overlaps of newborn fragments.
+    /// Histories to give to pairs (keyed by the two ids, smaller first; their springs are the
+    /// smaller id's relative to the larger's) at the next rebuild: the reference overlaps of
+    /// newborn fragments.
     pub seeded: Vec<((ParticleHandle, ParticleHandle), ContactHistory)>,
     /// Part of the skin reserved for radius growth (m): the displacement criterion uses the
     /// rest, so a caller that grows radii by at most `growth_allowance / 2` between forced
@@ -503,10 +517,11 @@ impl ContactSet {
                 continue;
             }
             let key = (a.min(b), a.max(b));
+            let (spring, rolling) = turned(self.spring[k], rolling, a > b);
             if special {
-                extras.push((key, assemble(&self.spring[k], Some(&rolling), reference)));
+                extras.push((key, assemble(&spring, Some(&rolling), reference)));
             }
-            (self.i[kept], self.j[kept], self.spring[kept]) = (key.0, key.1, self.spring[k]);
+            (self.i[kept], self.j[kept], self.spring[kept]) = (key.0, key.1, spring);
             kept += 1;
         }
         drop(new_of);
@@ -519,17 +534,20 @@ impl ContactSet {
             v.truncate(kept);
         }
         kept_spring.truncate(kept);
-        for ((ia, ib), h) in std::mem::take(&mut self.seeded) {
+        for ((ia, ib), mut h) in std::mem::take(&mut self.seeded) {
             let (Some(a), Some(b)) = (index.get(ia), index.get(ib)) else {
                 continue;
             };
             let key = (a.min(b), a.max(b));
-            kept_i.push(key.0);
-            kept_j.push(key.1);
-            kept_spring.push(Spring {
+            let spring = Spring {
                 shear: h.shear,
                 tangential_stiffness: h.tangential_stiffness,
-            });
+            };
+            let (spring, rolling) = turned(spring, h.rolling, a > b);
+            (h.shear, h.rolling) = (spring.shear, rolling);
+            kept_i.push(key.0);
+            kept_j.push(key.1);
+            kept_spring.push(spring);
             extras.push((key, h));
         }
         drop(index);
@@ -1277,9 +1295,10 @@ mod tests {
                     });
                 }
             }
+            // Each history with the id of the particle it is relative to the other of.
             for k in (0..c.len()).step_by(3) {
                 let (a, b) = (p.id[c.i[k] as usize], p.id[c.j[k] as usize]);
-                old.insert((a.min(b), a.max(b)), c.history(k));
+                old.insert((a.min(b), a.max(b)), (a, c.history(k)));
             }
             // Seeds: one on a pair with its own history (which wins), one on a pair without.
             let key = |k: usize| {
@@ -1293,7 +1312,7 @@ mod tests {
             };
             let (with, without) = (key(0), key(1));
             c.seeded = vec![(with, seed), (without, seed)];
-            old.insert(without, seed);
+            old.insert(without, (without.0, seed));
             // Renumbered (reversed) and one particle gone.
             let old_ids = p.id.clone();
             let gone = p.id[21];
@@ -1304,7 +1323,12 @@ mod tests {
             for k in 0..c.len() {
                 let (a, b) = (p.id[c.i[k] as usize], p.id[c.j[k] as usize]);
                 assert!(a != gone && b != gone);
-                let want = old.get(&(a.min(b), a.max(b))).copied().unwrap_or_default();
+                let (first, mut want) = old.get(&(a.min(b), a.max(b))).copied().unwrap_or_default();
+                if want != ContactHistory::default() && first != a {
+                    // The reversal put the pair's particles the other way round: its springs,
+                    // relative displacement and rotation of the first, turn around.
+                    (want.shear, want.rolling) = (-want.shear, -want.rolling);
+                }
                 assert_eq!(c.history(k), want, "pair {k} of ids {a} and {b}");
                 carried += usize::from(want != ContactHistory::default());
             }

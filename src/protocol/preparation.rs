@@ -86,32 +86,25 @@ pub fn random_placement<R: Rng + ?Sized>(
 
 /// Grows every radius from `start_scale` to 1 over `steps` time steps (masses are those of the
 /// full size throughout), rebuilding the contact list whenever the growth could use up the
-/// part of the skin reserved for it. `full_radius` (m) is in the particles' order at the call;
-/// each radius follows its particle by id, as the world reorders them at its rebuilds
-/// ([`World::spatial_sort_min`]). `before_step` runs before every step (the servo).
+/// part of the skin reserved for it. `full_radius_by_id[id]` (m) is the full radius of the
+/// grain with id `id`: the world orders its particles along a space-filling curve already when
+/// it is built and again at its rebuilds ([`World::spatial_sort_min`]), so no order of the
+/// particles is a safe key. `before_step` runs before every step (the servo).
 pub fn grow_radii(
     w: &mut World,
-    full_radius: &[f64],
+    full_radius_by_id: &[f64],
     start_scale: f64,
     steps: usize,
     before_step: &mut dyn FnMut(&mut World),
 ) -> Result<(), crate::dem::DemFault> {
-    assert_eq!(
-        full_radius.len(),
-        w.particles.len(),
-        "one radius per particle"
-    );
-    let r_max = full_radius.iter().cloned().fold(0.0, f64::max);
-    let mut by_id: Vec<(ParticleHandle, f64)> = w
-        .particles
-        .id
-        .iter()
-        .copied()
-        .zip(full_radius.iter().copied())
-        .collect();
-    by_id.sort_unstable_by_key(|e| e.0);
+    let of_id = |id: &ParticleHandle| {
+        *full_radius_by_id
+            .get(*id as usize)
+            .expect("one full radius per particle id")
+    };
+    let r_max = w.particles.id.iter().map(of_id).fold(0.0, f64::max);
     // In the particles' order, made again only after a rebuild has reordered them.
-    let mut full: Vec<f64> = full_radius.to_vec();
+    let mut full: Vec<f64> = w.particles.id.iter().map(of_id).collect();
     let mut order_of = w.particles.id.clone();
     let allowance = 0.5 * w.solver.skin;
     w.contacts.growth_allowance = allowance;
@@ -120,10 +113,7 @@ pub fn grow_radii(
         let scale = start_scale + (1.0 - start_scale) * s as f64 / steps as f64;
         if w.particles.id != order_of {
             for (rf, id) in full.iter_mut().zip(&w.particles.id) {
-                let k = by_id
-                    .binary_search_by_key(id, |e| e.0)
-                    .expect("growth keeps the particle set");
-                *rf = by_id[k].1;
+                *rf = of_id(id);
             }
             order_of.clone_from(&w.particles.id);
         }
@@ -244,6 +234,7 @@ pub fn prepare(
         let mut servo = plan.control.servo;
         servo.max_speed *= PREPARATION_SPEEDUP;
         let area = plan.cell.area();
+        // The grains were pushed in `sorted`'s order, so their ids index it.
         grow_radii(
             &mut w,
             &sorted,
@@ -368,15 +359,17 @@ mod tests {
     use super::*;
     use crate::protocol::bench::{PEER_DENSITY_KG_M3, peer_contact_law};
 
-    /// The world sorts its particles at its rebuilds; the growth must keep giving each grain
-    /// its own size (a growth by index gave sorted grains the sizes of others).
+    /// The world sorts its particles when it is built and at its rebuilds; the growth must keep
+    /// giving each grain its own size (a growth by index gave sorted grains the sizes of others,
+    /// their masses and inertias staying those of their own sizes).
     #[test]
     fn growth_keeps_each_radius_with_its_grain_when_the_world_reorders() {
-        let n = 300;
+        // Two chunks: the world sorts already when it is built.
+        let n = 2 * crate::dem::step::PARTICLE_CHUNK;
         let full: Vec<f64> = (0..n).map(|k| [0.6e-3, 0.4e-3, 0.5e-3][k % 3]).collect();
         let scale = 0.6;
         let small: Vec<f64> = full.iter().map(|r| r * scale).collect();
-        let (cell_r, h) = (5e-3, 8e-3);
+        let (cell_r, h) = (7e-3, 12e-3);
         let pos = random_placement(&small, cell_r, h, &mut crate::math::stream(1, 0, 1))
             .expect("room for the grains");
         let mut p = ParticleSet::default();
@@ -397,19 +390,30 @@ mod tests {
             skin: 0.1 * 0.4e-3,
         };
         let mut w = World::new(p, cell.walls(h), law, solver);
-        // Sorted at every rebuild, however small.
+        let ids_at_build = w.particles.id.clone();
+        assert!(
+            ids_at_build.windows(2).any(|e| e[0] > e[1]),
+            "the world reordered its grains when it was built"
+        );
+        // And at every rebuild.
         w.spatial_sort_min = 0;
         grow_radii(&mut w, &full, scale, 200, &mut |_| {}).expect("finite");
-        assert!(
-            w.particles.id.windows(2).any(|e| e[0] > e[1]),
+        assert_ne!(
+            w.particles.id, ids_at_build,
             "the world reordered its grains during the growth"
         );
         for (k, &id) in w.particles.id.iter().enumerate() {
-            assert_eq!(w.particles.radius[k], full[id as usize], "grain id {id}");
-            let m = PEER_DENSITY_KG_M3 * crate::dem::particles::sphere_volume(full[id as usize]);
+            let r = full[id as usize];
+            assert_eq!(w.particles.radius[k], r, "grain id {id}");
+            let m = PEER_DENSITY_KG_M3 * crate::dem::particles::sphere_volume(r);
             assert_eq!(
                 w.particles.mass[k], m,
                 "grain id {id}: mass of its own size"
+            );
+            assert_eq!(
+                w.particles.inertia[k],
+                0.4 * m * r * r,
+                "grain id {id}: moment of inertia of its own size"
             );
         }
     }

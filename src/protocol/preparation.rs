@@ -97,6 +97,11 @@ pub fn grow_radii(
     steps: usize,
     before_step: &mut dyn FnMut(&mut World),
 ) -> Result<(), crate::dem::DemFault> {
+    assert_eq!(
+        full_radius_by_id.len(),
+        w.particles.len(),
+        "one full radius per particle id (a fresh set: ids 0..n)"
+    );
     let of_id = |id: &ParticleHandle| {
         *full_radius_by_id
             .get(*id as usize)

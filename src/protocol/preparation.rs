@@ -15,7 +15,7 @@
 use super::oedometer::{
     Cell, StageControl, StageError, StageProgress, StageResume, TOP, run_stage, top_height,
 };
-use crate::dem::{ParticleHandle, ParticleSet, SolverParameters, World};
+use crate::dem::{ParticleSet, SolverParameters, World};
 use crate::math::DVec3;
 use rand::{Rng, RngExt};
 use std::f64::consts::PI;
@@ -102,28 +102,15 @@ pub fn grow_radii(
         w.particles.len(),
         "one full radius per particle id (a fresh set: ids 0..n)"
     );
-    let of_id = |id: &ParticleHandle| {
-        *full_radius_by_id
-            .get(*id as usize)
-            .expect("one full radius per particle id")
-    };
-    let r_max = w.particles.id.iter().map(of_id).fold(0.0, f64::max);
-    // In the particles' order, made again only after a rebuild has reordered them.
-    let mut full: Vec<f64> = w.particles.id.iter().map(of_id).collect();
-    let mut order_of = w.particles.id.clone();
+    let r_max = full_radius_by_id.iter().cloned().fold(0.0, f64::max);
     let allowance = 0.5 * w.solver.skin;
     w.contacts.growth_allowance = allowance;
     let mut scale_at_rebuild = start_scale;
     for s in 1..=steps {
         let scale = start_scale + (1.0 - start_scale) * s as f64 / steps as f64;
-        if w.particles.id != order_of {
-            for (rf, id) in full.iter_mut().zip(&w.particles.id) {
-                *rf = of_id(id);
-            }
-            order_of.clone_from(&w.particles.id);
-        }
-        for (r, &rf) in w.particles.radius.iter_mut().zip(&full) {
-            *r = rf * scale;
+        // By id, in whatever order the last rebuild left the particles.
+        for (r, &id) in w.particles.radius.iter_mut().zip(&w.particles.id) {
+            *r = full_radius_by_id[id as usize] * scale;
         }
         if (scale - scale_at_rebuild) * r_max > 0.5 * allowance {
             w.contacts.invalidate();

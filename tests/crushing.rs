@@ -139,6 +139,7 @@ fn weak_params(pattern: FragmentPattern) -> CrushingParameters {
             ..silica(1e-4)
         },
         max_per_check: 100,
+        max_fraction_per_check: 0.0,
         sibling_decay_steps: 1000,
         sibling_force_cap: 0.1,
         bins: DiameterBins {
@@ -231,6 +232,40 @@ fn replacement_conserves_mass_and_momentum() {
                 "{pattern:?}: {decaying} decaying sibling contacts"
             );
         }
+    }
+}
+
+/// The cap on replacements per check: the fixed `max_per_check`, or the fraction of the
+/// particles when that is larger. What it leaves crushes at the next check: under
+/// weibull-strength a deferred grain is still over its strength.
+#[test]
+fn a_check_replaces_at_most_its_cap_and_the_cap_grows_with_the_sample() {
+    let n = 20;
+    for (fixed, fraction, cap, next_cap) in [(3, 0.0, 3, 3), (3, 0.25, 5, 6), (8, 0.25, 8, 8)] {
+        let mut w = chain_world(n);
+        let params = CrushingParameters {
+            max_per_check: fixed,
+            max_fraction_per_check: fraction,
+            ..weak_params(FragmentPattern::TwoSpheres)
+        };
+        assert_eq!(params.cap(n), cap);
+        let mut crusher = Crusher::new(params, &w.particles);
+        // Every grain touches a neighbour and is weak: the first check is held to the cap.
+        assert_eq!(crusher.check(&mut w, 1e5, 1), cap, "cap {cap}");
+        assert_eq!(
+            w.particles.len(),
+            n + cap,
+            "two-spheres adds one particle per event"
+        );
+        // Each event added a particle, so the fraction's cap has grown.
+        assert_eq!(crusher.params.cap(w.particles.len()), next_cap);
+        w.step().unwrap();
+        assert_eq!(
+            crusher.check(&mut w, 1e5, 1),
+            next_cap,
+            "the deferred grains come next"
+        );
+        assert_eq!(crusher.events.len(), cap + next_cap);
     }
 }
 

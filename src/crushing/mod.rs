@@ -66,6 +66,10 @@ pub struct CrushingParameters {
     pub strength: WeibullStrength,
     /// Most grains replaced per check; the rest waits for the next check.
     pub max_per_check: usize,
+    /// The cap grows with the sample: at least this fraction of the particles may be
+    /// replaced per check (0 = the fixed `max_per_check` alone).
+    #[serde(default)]
+    pub max_fraction_per_check: f64,
     /// Steps over which a fragment's reference overlap falls to zero.
     pub sibling_decay_steps: usize,
     /// Largest force a decaying fragment contact may build, as a fraction of the assembly's
@@ -87,6 +91,15 @@ pub struct CrushingParameters {
     pub scaling: (f64, f64),
     /// Grain material, contact model and time-step safety (the step follows the fragments).
     pub time_step: (Material, ContactModel, f64),
+}
+
+impl CrushingParameters {
+    /// Most grains one check may replace in a sample of `particles` particles: the larger of
+    /// `max_per_check` and `max_fraction_per_check` of the particles (rounded down).
+    pub fn cap(&self, particles: usize) -> usize {
+        let scaled = (self.max_fraction_per_check * particles as f64).floor() as usize;
+        self.max_per_check.max(scaled)
+    }
 }
 
 /// What a grain remembers between checks.
@@ -339,13 +352,14 @@ impl Crusher {
                 .total_cmp(&out.priority[b])
                 .then(grains[a].id.cmp(&grains[b].id))
         });
-        if chosen.len() > self.params.max_per_check {
-            for &g in &chosen[self.params.max_per_check..] {
+        let cap = self.params.cap(w.particles.len());
+        if chosen.len() > cap {
+            for &g in &chosen[cap..] {
                 if self.params.criterion == Criterion::JointProbability {
                     self.carried[grains[g].bin] += 1.0;
                 }
             }
-            chosen.truncate(self.params.max_per_check);
+            chosen.truncate(cap);
         }
         for g in &grains {
             let m = self.memory.entry(g.id).or_default();

@@ -347,6 +347,9 @@ pub struct CrushingConfig {
     pub check_interval: usize,
     /// Most grains replaced per check; the rest is carried to the next check.
     pub max_per_check: usize,
+    /// At least this fraction of the particles may be replaced per check, so that the cap
+    /// grows with the sample as it crushes (0 = `max_per_check` alone), in [0, 1].
+    pub max_fraction_per_check: f64,
     /// Steps over which the overlap of newborn fragments is released.
     pub sibling_decay_steps: usize,
     /// Largest force the release may build, as a fraction of the assembly's mean contact
@@ -382,6 +385,7 @@ impl Default for CrushingConfig {
             d_min_m: 0.3e-3,
             check_interval: 2000,
             max_per_check: 50,
+            max_fraction_per_check: 0.0,
             sibling_decay_steps: 20_000,
             sibling_force_cap: 0.1,
             bins_per_octave: 2,
@@ -744,6 +748,13 @@ impl Config {
                 return Err(bad(field, 0, "an integer >= 1"));
             }
         }
+        if !(0.0..=1.0).contains(&k.max_fraction_per_check) {
+            return Err(bad(
+                "crushing.max_fraction_per_check",
+                k.max_fraction_per_check,
+                "a fraction of the particles, 0 <= value <= 1 (0 = max_per_check alone)",
+            ));
+        }
         pos("crushing.lowest_diameter_index", k.lowest_diameter_index)?;
         if !(k.hazard_levels_per_decade == 0.0
             || (1.0..=1000.0).contains(&k.hazard_levels_per_decade))
@@ -955,6 +966,10 @@ mod tests {
         );
         assert!(err("[crushing]\nd_min_m = 5e-3\n").contains("crushing.d_min_m"));
         assert!(err("[crushing]\ncriterion = \"maybe\"\n").contains("unknown variant"));
+        assert!(
+            err("[crushing]\nmax_fraction_per_check = 1.5\n")
+                .contains("crushing.max_fraction_per_check = 1.5")
+        );
     }
 
     #[test]

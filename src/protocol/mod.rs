@@ -203,6 +203,7 @@ pub fn crushing_parameters(
         pattern: k.pattern,
         strength: k.strength(),
         max_per_check: k.max_per_check,
+        max_fraction_per_check: k.max_fraction_per_check,
         sibling_decay_steps: k.sibling_decay_steps,
         sibling_force_cap: k.sibling_force_cap,
         bins: DiameterBins {

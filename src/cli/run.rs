@@ -43,8 +43,9 @@ fn progress_reporter(bar: ProgressBar, plain: bool) -> impl FnMut(&StageProgress
             format!("stage {} (target {:.3} MPa)", p.stage, p.target_pa / 1e6)
         };
         let msg = format!(
-            "{what}: step {}, σ_top {:.4} MPa, e {:.4}, unbalanced {:.1e}",
+            "{what}: step {}, {} particles, σ_top {:.4} MPa, e {:.4}, unbalanced {:.1e}",
             p.steps,
+            p.particles,
             p.state.sigma_top_pa / 1e6,
             p.state.void_ratio,
             p.state.unbalanced_force_ratio

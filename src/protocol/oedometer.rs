@@ -312,6 +312,8 @@ pub struct StageProgress {
     pub target_pa: f64,
     /// Steps taken in this stage.
     pub steps: usize,
+    /// Particles now (grains and fragments).
+    pub particles: usize,
     /// Current measurements.
     pub state: SampleState,
 }
@@ -363,6 +365,7 @@ pub fn run_stage(
                 stage,
                 target_pa,
                 steps,
+                particles: w.particles.len(),
                 state,
             })
             .map_err(StageError::Stopped)?;

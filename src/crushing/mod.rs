@@ -68,7 +68,6 @@ pub struct CrushingParameters {
     pub max_per_check: usize,
     /// The cap grows with the sample: at least this fraction of the particles may be
     /// replaced per check (0 = the fixed `max_per_check` alone).
-    #[serde(default)]
     pub max_fraction_per_check: f64,
     /// Steps over which a fragment's reference overlap falls to zero.
     pub sibling_decay_steps: usize,

@@ -1,26 +1,10 @@
 //! Long runs that survive (issue 6): stop and resume bit for bit, killed and interrupted runs,
 //! numerical faults, and output folders that are never clobbered.
 
+use super::{grainbreak, output, run_ok};
 use grainbreak::io::checkpoint;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn grainbreak(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_grainbreak"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn ok(args: &[&str]) -> Output {
-    let out = grainbreak(args);
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
+use std::process::Command;
 
 /// A short crushing run: 150 weak grains, 0.1 → 4 MPa and back to 1 MPa (about 45,000 steps).
 fn config(dir: &Path) -> PathBuf {
@@ -98,7 +82,7 @@ fn steps_of(dir: &Path) -> (Vec<u64>, Vec<u64>) {
 fn reference_run(tmp: &Path) -> (PathBuf, PathBuf) {
     let cfg = config(tmp);
     let whole = tmp.join("whole");
-    ok(&[
+    run_ok(&[
         "run",
         cfg.to_str().unwrap(),
         "--out",
@@ -129,7 +113,7 @@ fn stopped_anywhere_and_resumed_the_run_is_bit_identical() {
     stops.sort();
     stops.dedup();
     let parts = tmp.path().join("parts");
-    let out = grainbreak(&[
+    let out = output(&[
         "run",
         cfg.to_str().unwrap(),
         "--out",
@@ -155,7 +139,7 @@ fn stopped_anywhere_and_resumed_the_run_is_bit_identical() {
         if ck.test.world.step >= *s {
             continue; // the previous stop's check was already past this point
         }
-        let out = grainbreak(&[
+        let out = output(&[
             "resume",
             parts.to_str().unwrap(),
             "--stop-at-step",
@@ -175,7 +159,7 @@ fn stopped_anywhere_and_resumed_the_run_is_bit_identical() {
             .output
             .wall_seconds_before,
     );
-    ok(&["resume", parts.to_str().unwrap(), "--threads", "1"]);
+    run_ok(&["resume", parts.to_str().unwrap(), "--threads", "1"]);
     assert_same_results(&whole, &parts);
     assert!(
         wall_before[0] > 0.0 && wall_before.windows(2).all(|w| w[1] >= w[0]),
@@ -203,8 +187,8 @@ fn stopped_anywhere_and_resumed_the_run_is_bit_identical() {
 
     // A finished run says so and changes nothing.
     let before = std::fs::read(parts.join("summary.json")).unwrap();
-    let out = ok(&["resume", parts.to_str().unwrap()]);
-    assert!(String::from_utf8_lossy(&out.stdout).contains("nothing to do"));
+    let out = run_ok(&["resume", parts.to_str().unwrap()]);
+    assert!(out.contains("nothing to do"));
     assert_eq!(std::fs::read(parts.join("summary.json")).unwrap(), before);
 }
 
@@ -230,7 +214,7 @@ fn killed_or_interrupted_runs_leave_complete_files_and_resume_identically() {
 
     for (name, signal) in [("killed", "KILL"), ("interrupted", "INT")] {
         let dir = tmp.path().join(name);
-        let mut child = Command::new(env!("CARGO_BIN_EXE_grainbreak"))
+        let mut child = grainbreak()
             .args(["run", cfg.to_str().unwrap(), "--out", dir.to_str().unwrap()])
             .stderr(std::process::Stdio::null())
             .spawn()
@@ -245,7 +229,7 @@ fn killed_or_interrupted_runs_leave_complete_files_and_resume_identically() {
         }
         assert_tables_complete(&dir);
         checkpoint::read(&dir).expect("a complete checkpoint is always left");
-        ok(&["resume", dir.to_str().unwrap()]);
+        run_ok(&["resume", dir.to_str().unwrap()]);
         assert_same_results(&whole, &dir);
     }
 }
@@ -261,7 +245,7 @@ fn a_run_made_unstable_stops_with_the_fault_a_good_checkpoint_and_a_snapshot() {
     )
     .unwrap();
     let dir = tmp.path().join("run");
-    let out = grainbreak(&[
+    let out = output(&[
         "run",
         cfg.to_str().unwrap(),
         "--out",
@@ -275,7 +259,7 @@ fn a_run_made_unstable_stops_with_the_fault_a_good_checkpoint_and_a_snapshot() {
     ck.test.world.solver.dt *= 40.0;
     let good_step = ck.test.world.step;
     checkpoint::write(&dir, &ck.cursor, &ck.test, &ck.output).unwrap();
-    let out = grainbreak(&["resume", dir.to_str().unwrap()]);
+    let out = output(&["resume", dir.to_str().unwrap()]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(
@@ -308,20 +292,20 @@ fn output_folders_are_never_clobbered_and_bad_checkpoints_are_refused() {
     .unwrap();
     let dir = tmp.path().join("run");
     let (c, d) = (cfg.to_str().unwrap(), dir.to_str().unwrap());
-    ok(&["run", c, "--out", d]);
-    let out = grainbreak(&["run", c, "--out", d]);
+    run_ok(&["run", c, "--out", d]);
+    let out = output(&["run", c, "--out", d]);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("--overwrite") && err.contains("resume"),
         "{err}"
     );
-    ok(&["run", c, "--out", d, "--overwrite"]);
+    run_ok(&["run", c, "--out", d, "--overwrite"]);
 
     let other = tmp.path().join("photos");
     std::fs::create_dir_all(&other).unwrap();
     std::fs::write(other.join("holiday.jpg"), b"x").unwrap();
-    let out = grainbreak(&["run", c, "--out", other.to_str().unwrap(), "--overwrite"]);
+    let out = output(&["run", c, "--out", other.to_str().unwrap(), "--overwrite"]);
     assert_eq!(out.status.code(), Some(2));
     assert_eq!(std::fs::read(other.join("holiday.jpg")).unwrap(), b"x");
     assert_eq!(std::fs::read_dir(&other).unwrap().count(), 1);
@@ -332,7 +316,7 @@ fn output_folders_are_never_clobbered_and_bad_checkpoints_are_refused() {
     let mut other_version = good.clone();
     other_version[8] ^= 0x7f;
     std::fs::write(&ck, &other_version).unwrap();
-    let out = grainbreak(&["resume", d]);
+    let out = output(&["resume", d]);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -344,7 +328,7 @@ fn output_folders_are_never_clobbered_and_bad_checkpoints_are_refused() {
     damaged[n - 10] ^= 0x01;
     std::fs::write(&ck, &damaged).unwrap();
     let _ = std::fs::remove_file(dir.join(checkpoint::PREVIOUS));
-    let out = grainbreak(&["resume", d]);
+    let out = output(&["resume", d]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("checksum"));
 }
@@ -369,7 +353,7 @@ fn a_stopped_study_stops_its_runs_and_goes_on_when_started_again() {
         "--jobs",
         "1",
     ];
-    let mut study = Command::new(env!("CARGO_BIN_EXE_grainbreak"))
+    let mut study = grainbreak()
         .args(args)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
@@ -386,7 +370,7 @@ fn a_stopped_study_stops_its_runs_and_goes_on_when_started_again() {
         !out.join("weak").join("seed-2").exists(),
         "no new run starts"
     );
-    ok(&args);
+    run_ok(&args);
     for seed in ["seed-1", "seed-2"] {
         let summary = std::fs::read_to_string(out.join("weak").join(seed).join("summary.json"));
         assert!(summary.unwrap().contains("\"completed\": true"), "{seed}");

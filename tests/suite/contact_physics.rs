@@ -8,7 +8,7 @@
 //! 3. A sphere on an incline: stick/slide with rotation locked, roll/slip when free, and energy
 //!    conservation of an elastic bouncing sphere under gravity.
 //!
-//! Run with `cargo test --test contact_physics -- --nocapture` to print the measured tables
+//! Run with `cargo test --test suite contact_physics:: -- --nocapture` to print the measured tables
 //! (copied into docs/verification_contact.md).
 
 use grainbreak::dem::materials::rayleigh_time_step;

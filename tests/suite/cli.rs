@@ -1,24 +1,10 @@
 //! The command line: exit codes, error messages and the files a run writes.
 
+use super::{output, run_ok};
 use std::path::Path;
-use std::process::Command;
-
-fn grainbreak() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_grainbreak"))
-}
-
-fn run_ok(args: &[&str]) -> String {
-    let out = grainbreak().args(args).output().unwrap();
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
 
 fn run_err(args: &[&str]) -> (i32, String) {
-    let out = grainbreak().args(args).output().unwrap();
+    let out = output(args);
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stderr).into_owned(),

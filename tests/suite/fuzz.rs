@@ -99,7 +99,7 @@ fn a_checkpoint() -> &'static [u8] {
         )
         .unwrap();
         let run = dir.path().join("run");
-        let status = std::process::Command::new(env!("CARGO_BIN_EXE_grainbreak"))
+        let status = super::grainbreak()
             .args(["run", cfg.to_str().unwrap(), "--out", run.to_str().unwrap()])
             .stderr(std::process::Stdio::null())
             .status()

@@ -159,8 +159,9 @@ fn one_and_two_threads_give_identical_results() {
 fn frictionless_monodisperse_packing_fraction() {
     let mut c = small_config(1500, 0.0, &[1e5]);
     // Frictionless packings creep towards equilibrium very slowly; the solid fraction is
-    // settled long before the unbalanced force is.
-    c.solver.equilibrium_tolerance = 1e-2;
+    // settled long before the unbalanced force is: 0.6335 at this tolerance (40,200 steps of
+    // preparation) and at 5e-2, 0.6357 at 1e-2 (200,500 steps, five times the time).
+    c.solver.equilibrium_tolerance = 2e-2;
     c.solver.stress_tolerance = 0.1;
     c.sample.grading.d_min_m = 1.5e-3;
     c.sample.grading.d_max_m = 1.5e-3;

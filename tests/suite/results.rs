@@ -1,22 +1,9 @@
 //! The results a user reads (issue 4): the files of a small crushing run, its plots and report,
 //! `analyze`, `predict` and `compare`.
 
+use super::run_ok;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn grainbreak(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_grainbreak"))
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
 
 /// Every file under `dir` with its bytes.
 fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
@@ -60,7 +47,7 @@ fn crushing_run(dir: &Path) -> PathBuf {
     )
     .unwrap();
     let out = dir.join("run");
-    grainbreak(&[
+    run_ok(&[
         "run",
         cfg.to_str().unwrap(),
         "--out",
@@ -190,7 +177,7 @@ fn a_crushing_run_writes_results_plots_and_a_report_and_analyze_rewrites_them() 
     std::fs::remove_dir_all(run.join("plots")).unwrap();
     std::fs::remove_dir_all(run.join("prediction")).unwrap();
     std::fs::remove_file(run.join("report.html")).unwrap();
-    grainbreak(&["analyze", run.to_str().unwrap()]);
+    run_ok(&["analyze", run.to_str().unwrap()]);
     let after = snapshot(&run);
     assert_eq!(
         before.keys().collect::<Vec<_>>(),
@@ -206,7 +193,7 @@ fn a_crushing_run_writes_results_plots_and_a_report_and_analyze_rewrites_them() 
 
     // predict from the run's statistics alone gives the same prediction as the run wrote.
     let pdir = tmp.path().join("pred");
-    grainbreak(&[
+    run_ok(&[
         "predict",
         "--stats",
         run.join("particle_stats.csv").to_str().unwrap(),
@@ -227,7 +214,7 @@ fn a_crushing_run_writes_results_plots_and_a_report_and_analyze_rewrites_them() 
     .unwrap();
     let cdir = tmp.path().join("cmp");
     let before = snapshot(&run);
-    let out = grainbreak(&[
+    let out = run_ok(&[
         "compare",
         run.to_str().unwrap(),
         "--data",

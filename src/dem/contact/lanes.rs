@@ -246,6 +246,7 @@ impl OwnedPairs {
             spring: &mut self.spring,
             rolling: &mut [],
             references: &mut [],
+            slots: &[],
             force: &mut self.force,
             torque: &mut self.torque,
             normal_force: &mut self.normal_force,
@@ -570,6 +571,20 @@ fn evaluate<const REF: bool>(b: &mut Block, c: &Constants) {
     }
 }
 
+/// [`Chunk::slots`] of a pair without a reference overlap.
+pub(super) const NO_REFERENCE: u16 = u16::MAX;
+
+/// Fills `slots` (one per pair of the chunk whose first pair is `base`) with the index into
+/// `references` (sorted by pair) of each pair's reference overlap, [`NO_REFERENCE`] where it
+/// has none: a table lookup per pair where a binary search took about 5 % of a crushing run's
+/// pair stage.
+pub(super) fn index_references(references: &[Reference], base: usize, slots: &mut [u16]) {
+    slots.fill(NO_REFERENCE);
+    for (r, e) in references.iter().enumerate() {
+        slots[e.pair as usize - base] = r as u16;
+    }
+}
+
 /// Where one chunk of pairs reads its particles and writes its results.
 pub(super) struct Chunk<'a> {
     /// The particles.
@@ -586,6 +601,9 @@ pub(super) struct Chunk<'a> {
     pub rolling: &'a mut [DVec3],
     /// The chunk's reference overlaps, by pair (global pair indices).
     pub references: &'a mut [Reference],
+    /// Index into `references` of each pair's reference overlap ([`NO_REFERENCE`] where it has
+    /// none; see [`index_references`]); empty when `references` is.
+    pub slots: &'a [u16],
     /// Force on `i`, N.
     pub force: &'a mut [DVec3],
     /// Torques on `i` (`2k`) and `j` (`2k + 1`), N m.
@@ -607,11 +625,10 @@ impl Chunk<'_> {
     /// Index into `references` of chunk pair `k`'s reference overlap, if it has one.
     #[inline]
     pub fn reference_of(&self, k: usize) -> Option<usize> {
-        if self.references.is_empty() {
-            return None;
+        match self.slots.get(k) {
+            Some(&r) if r != NO_REFERENCE => Some(r as usize),
+            _ => None,
         }
-        let pair = (self.base + k) as u32;
-        self.references.binary_search_by_key(&pair, |r| r.pair).ok()
     }
 
     /// Forgets pair `k`: no force, no history.
@@ -1427,8 +1444,11 @@ mod tests {
                 let mut o = OwnedPairs::new(h0.clone());
                 let mut refs = refs0.clone();
                 let mut t = PairTotals::default();
+                let mut slots = vec![0; i.len()];
+                index_references(&refs, 0, &mut slots);
                 let mut ch = Chunk {
                     references: &mut refs,
+                    slots: &slots,
                     ..o.chunk(&p, &i, &j)
                 };
                 kernel(&mut ch, &idx, &law, 1e-7, cap, &mut t);
@@ -1521,6 +1541,7 @@ mod tests {
                         spring: &mut spring[..len],
                         rolling: &mut [],
                         references: &mut [],
+                        slots: &[],
                         force: &mut [],
                         torque: &mut [],
                         normal_force: &mut [],

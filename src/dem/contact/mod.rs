@@ -21,11 +21,13 @@ use rayon::prelude::*;
 pub const PAIR_CHUNK: usize = 2048;
 
 /// The results of the chunk of pairs a thread evaluates and sums at once that need not be
-/// kept: torques (two per pair), and forces and normal forces when the stage keeps only sums.
+/// kept: torques (two per pair), and forces and normal forces when the stage keeps only sums;
+/// and the chunk's index of its reference overlaps ([`lanes::index_references`]).
 struct Scratch {
     torque: Vec<DVec3>,
     force: Vec<DVec3>,
     normal_force: Vec<f64>,
+    slots: Vec<u16>,
 }
 
 thread_local! {
@@ -33,6 +35,7 @@ thread_local! {
         torque: vec![DVec3::ZERO; 2 * PAIR_CHUNK],
         force: vec![DVec3::ZERO; PAIR_CHUNK],
         normal_force: vec![0.0; PAIR_CHUNK],
+        slots: vec![0; PAIR_CHUNK],
     });
 }
 
@@ -876,12 +879,19 @@ impl ContactSet {
                 // thread stores them all, to be summed after the stage (they come last in
                 // their share, see `for_each_owned`).
                 SCRATCH.with_borrow_mut(|scratch| {
+                    let Scratch {
+                        torque,
+                        force: scratch_force,
+                        normal_force: scratch_fnm,
+                        slots,
+                    } = scratch;
+                    let slots: &[u16] = if refs.is_empty() {
+                        &[]
+                    } else {
+                        lanes::index_references(refs, base, &mut slots[..n]);
+                        &slots[..n]
+                    };
                     let (torque, force, fnm, store) = if owned {
-                        let Scratch {
-                            torque,
-                            force: scratch_force,
-                            normal_force: scratch_fnm,
-                        } = scratch;
                         let (force, fnm, kept_force) = if sums_only {
                             (&mut scratch_force[..n], &mut scratch_fnm[..n], Some(force))
                         } else {
@@ -903,6 +913,7 @@ impl ContactSet {
                         spring,
                         rolling,
                         references: refs,
+                        slots,
                         force,
                         torque,
                         normal_force: fnm,

@@ -93,7 +93,11 @@ pub fn normal_energy(p: &PairParameters, r_eff: f64, delta: f64) -> f64 {
         return 0.0;
     }
     match p.model {
-        ContactModel::HertzMindlin => 8.0 / 15.0 * p.e_star * r_eff.sqrt() * delta.powf(2.5),
+        // δ^{5/2} as δ² √δ: within a few ulp of `powf(2.5)` at a fraction of its cost (the
+        // decay of a fragment's reference overlap takes two of these per step).
+        ContactModel::HertzMindlin => {
+            8.0 / 15.0 * p.e_star * r_eff.sqrt() * (delta * delta * delta.sqrt())
+        }
         ContactModel::Linear { kn, .. } => 0.5 * kn * delta * delta,
     }
 }

@@ -1,6 +1,6 @@
 //! The command line: exit codes, error messages and the files a run writes.
 
-use super::{output, run_ok};
+use super::{output, run_into, run_ok};
 use std::path::Path;
 
 fn run_err(args: &[&str]) -> (i32, String) {
@@ -124,14 +124,7 @@ fn small_run_writes_the_contract() {
     let cfg = dir.path().join("small.toml");
     std::fs::write(&cfg, "[sample]\nn_particles = 200\ninitial_void_ratio = 0.75\npreparation_attempts = 1\n[loading]\nstages_pa = [1e5, 4e5, 2e5]\n").unwrap();
     let out = dir.path().join("run");
-    run_ok(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--threads",
-        "2",
-    ]);
+    run_into(&cfg, &out);
     for f in [
         "config.toml",
         "summary.json",

@@ -21,6 +21,18 @@ fn quartz() -> Material {
     }
 }
 
+/// Hertz–Mindlin between quartz grains: friction 0.5, restitution 0.5, no rolling resistance.
+fn quartz_pair() -> PairParameters {
+    PairParameters::new(
+        ContactModel::HertzMindlin,
+        &quartz(),
+        &quartz(),
+        0.5,
+        0.5,
+        0.0,
+    )
+}
+
 fn silica(d_min: f64) -> WeibullStrength {
     WeibullStrength {
         modulus: 3.3,
@@ -36,14 +48,7 @@ fn silica(d_min: f64) -> WeibullStrength {
 fn tensile_measures_of_a_squeezed_sphere_equal_f_over_d2() {
     let r = 1e-3;
     let delta = 1e-7;
-    let pair = PairParameters::new(
-        ContactModel::HertzMindlin,
-        &quartz(),
-        &quartz(),
-        0.5,
-        0.5,
-        0.0,
-    );
+    let pair = quartz_pair();
     let mut p = ParticleSet::default();
     p.push(DVec3::new(0.0, 0.0, r - delta), r, 2650.0);
     let walls = vec![
@@ -97,14 +102,7 @@ fn tensile_measures_of_a_squeezed_sphere_equal_f_over_d2() {
 
 /// A touching chain of moving, spinning grains, all weak enough to crush at the first check.
 fn chain_world(n: usize) -> World {
-    let pair = PairParameters::new(
-        ContactModel::HertzMindlin,
-        &quartz(),
-        &quartz(),
-        0.5,
-        0.5,
-        0.0,
-    );
+    let pair = quartz_pair();
     let mut p = ParticleSet::default();
     let r = 0.75e-3;
     for k in 0..n {
@@ -362,14 +360,7 @@ fn single_grain_test_recovers_weibull_parameters() {
 #[test]
 fn engine_copes_with_tenfold_growth_and_wide_radii() {
     use grainbreak::dem::contact::law::ContactHistory;
-    let pair = PairParameters::new(
-        ContactModel::HertzMindlin,
-        &quartz(),
-        &quartz(),
-        0.5,
-        0.5,
-        0.0,
-    );
+    let pair = quartz_pair();
     let mut p = ParticleSet::default();
     for i in 0..5 {
         for j in 0..5 {
@@ -455,16 +446,10 @@ fn engine_copes_with_tenfold_growth_and_wide_radii() {
 /// A crushing run is bit-identical on 1 and 2 threads (events, positions, records).
 #[test]
 fn crushing_run_is_identical_on_one_and_two_threads() {
+    use super::{Collect, bits, on_threads, record_bits};
     use grainbreak::analysis::grading::GradingCurve;
+    use grainbreak::protocol::OedometerTest;
     use grainbreak::protocol::config::Config;
-    use grainbreak::protocol::{Observer, OedometerTest, Record};
-    struct Collect(Vec<Record>);
-    impl Observer for Collect {
-        fn record(&mut self, _t: &OedometerTest, rec: &Record) -> anyhow::Result<()> {
-            self.0.push(*rec);
-            Ok(())
-        }
-    }
     let mut c = Config::default();
     c.sample.n_particles = 150;
     c.sample.initial_void_ratio = 0.75;
@@ -479,36 +464,18 @@ fn crushing_run_is_identical_on_one_and_two_threads() {
     c.solver.gravity_m_s2 = 0.0;
     let g = GradingCurve::uniform(c.sample.grading.d_min_m, c.sample.grading.d_max_m);
     let go = |n: usize| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()
-            .unwrap()
-            .install(|| {
-                let mut t = OedometerTest::prepare(&c, &g, None, &mut |_| Ok(())).unwrap();
-                let mut obs = Collect(Vec::new());
-                t.run(&mut obs).unwrap();
-                let pos: Vec<u64> = t
-                    .world
-                    .particles
-                    .pos
-                    .iter()
-                    .flat_map(|x| x.to_array())
-                    .map(f64::to_bits)
-                    .collect();
-                let events: Vec<(u64, u64, Vec<u64>)> = t
-                    .crusher
-                    .events
-                    .iter()
-                    .map(|e| (e.step, e.parent_id, e.fragment_ids.clone()))
-                    .collect();
-                let recs: Vec<u64> = obs
-                    .0
-                    .iter()
-                    .flat_map(|r| [r.state.sigma_v_pa, r.state.void_ratio, r.energy.residual_j])
-                    .map(f64::to_bits)
-                    .collect();
-                (pos, events, recs)
-            })
+        on_threads(n, || {
+            let mut t = OedometerTest::prepare(&c, &g, None, &mut |_| Ok(())).unwrap();
+            let mut obs = Collect(Vec::new());
+            t.run(&mut obs).unwrap();
+            let events: Vec<(u64, u64, Vec<u64>)> = t
+                .crusher
+                .events
+                .iter()
+                .map(|e| (e.step, e.parent_id, e.fragment_ids.clone()))
+                .collect();
+            (bits(&t.world.particles.pos), events, record_bits(&obs.0))
+        })
     };
     let (a, b) = (go(1), go(2));
     println!("{} crushing events", a.1.len());

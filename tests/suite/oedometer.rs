@@ -1,22 +1,14 @@
 //! Oedometer-level physics (SCIENCE.md §7 items 5 and 6, the energy budget and thread
 //! invariance) on small uncrushable samples.
 
+use super::{Collect, bits, on_threads, record_bits};
 use grainbreak::analysis::grading::GradingCurve;
 use grainbreak::analysis::packing::solid_fraction_in_cylinder;
 use grainbreak::analysis::stress::{boundary_stress, particle_stresses, volume_averaged_stress};
 use grainbreak::math::DVec3;
 use grainbreak::protocol::config::Config;
 use grainbreak::protocol::oedometer::top_height;
-use grainbreak::protocol::{Observer, OedometerTest, Record};
-
-struct Collect(Vec<Record>);
-
-impl Observer for Collect {
-    fn record(&mut self, _t: &OedometerTest, rec: &Record) -> anyhow::Result<()> {
-        self.0.push(*rec);
-        Ok(())
-    }
-}
+use grainbreak::protocol::{OedometerTest, Record};
 
 fn small_config(n: usize, friction: f64, stages: &[f64]) -> Config {
     let mut c = Config::default();
@@ -117,33 +109,13 @@ fn k0_on_unloading_and_with_friction_and_energy_budget() {
 fn one_and_two_threads_give_identical_results() {
     let c = small_config(200, 0.5, &[1e5, 5e5]);
     let go = |n: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()
-            .unwrap();
-        pool.install(|| {
+        on_threads(n, || {
             let (t, recs) = run(&c);
-            let bits: Vec<u64> = t
-                .world
-                .particles
-                .pos
-                .iter()
-                .flat_map(|x| x.to_array())
-                .map(f64::to_bits)
-                .collect();
-            let states: Vec<u64> = recs
-                .iter()
-                .flat_map(|r| {
-                    [
-                        r.state.sigma_v_pa,
-                        r.state.void_ratio,
-                        r.energy.residual_j,
-                        r.state.k0,
-                    ]
-                })
-                .map(f64::to_bits)
-                .collect();
-            (bits, states, t.world.step)
+            (
+                bits(&t.world.particles.pos),
+                record_bits(&recs),
+                t.world.step,
+            )
         })
     };
     let a = go(1);

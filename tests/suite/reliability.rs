@@ -1,7 +1,7 @@
 //! Long runs that survive (issue 6): stop and resume bit for bit, killed and interrupted runs,
 //! numerical faults, and output folders that are never clobbered.
 
-use super::{grainbreak, output, run_ok};
+use super::{grainbreak, output, run_into, run_ok};
 use grainbreak::io::checkpoint;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -82,14 +82,7 @@ fn steps_of(dir: &Path) -> (Vec<u64>, Vec<u64>) {
 fn reference_run(tmp: &Path) -> (PathBuf, PathBuf) {
     let cfg = config(tmp);
     let whole = tmp.join("whole");
-    run_ok(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--out",
-        whole.to_str().unwrap(),
-        "--threads",
-        "2",
-    ]);
+    run_into(&cfg, &whole);
     (cfg, whole)
 }
 

@@ -1,7 +1,7 @@
 //! The results a user reads (issue 4): the files of a small crushing run, its plots and report,
 //! `analyze`, `predict` and `compare`.
 
-use super::run_ok;
+use super::{run_into, run_ok};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -47,14 +47,7 @@ fn crushing_run(dir: &Path) -> PathBuf {
     )
     .unwrap();
     let out = dir.join("run");
-    run_ok(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--threads",
-        "2",
-    ]);
+    run_into(&cfg, &out);
     out
 }
 

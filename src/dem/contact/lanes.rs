@@ -576,8 +576,8 @@ pub(super) const NO_REFERENCE: u16 = u16::MAX;
 
 /// Fills `slots` (one per pair of the chunk whose first pair is `base`) with the index into
 /// `references` (sorted by pair) of each pair's reference overlap, [`NO_REFERENCE`] where it
-/// has none: a table lookup per pair where a binary search took about 5 % of a crushing run's
-/// pair stage.
+/// has none: one load per decaying pair instead of a binary search (docs/performance.md,
+/// section 5).
 pub(super) fn index_references(references: &[Reference], base: usize, slots: &mut [u16]) {
     slots.fill(NO_REFERENCE);
     for (r, e) in references.iter().enumerate() {

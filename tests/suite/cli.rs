@@ -1,6 +1,6 @@
 //! The command line: exit codes, error messages and the files a run writes.
 
-use super::{output, run_into, run_ok};
+use super::{output, run_into, run_ok, summary};
 use std::path::Path;
 
 fn run_err(args: &[&str]) -> (i32, String) {
@@ -155,8 +155,7 @@ fn small_run_writes_the_contract() {
     for col in "stage,step,boundary_work_j,elastic_j,kinetic_j,friction_j,viscous_j,local_damping_j,replacement_j,residual_j".split(',') {
         assert!(energy.lines().next().unwrap().split(',').any(|h| h == col), "energy.csv lacks {col}");
     }
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let s = summary(&out);
     for key in [
         "version",
         "seed",

@@ -50,6 +50,11 @@ fn run_into(config: &Path, out: &Path) {
     ]);
 }
 
+/// The `summary.json` of the run folder `dir`.
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap()
+}
+
 /// An observer that keeps every record of a run.
 struct Collect(Vec<Record>);
 

@@ -1,7 +1,7 @@
 //! Long runs that survive (issue 6): stop and resume bit for bit, killed and interrupted runs,
 //! numerical faults, and output folders that are never clobbered.
 
-use super::{grainbreak, output, run_into, run_ok};
+use super::{grainbreak, output, run_into, run_ok, summary};
 use grainbreak::io::checkpoint;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -158,9 +158,6 @@ fn stopped_anywhere_and_resumed_the_run_is_bit_identical() {
         wall_before[0] > 0.0 && wall_before.windows(2).all(|w| w[1] >= w[0]),
         "the wall time carried by the checkpoints: {wall_before:?}"
     );
-    let summary = |dir: &Path| -> serde_json::Value {
-        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap()
-    };
     let (whole_s, parts_s) = (summary(&whole), summary(&parts));
     assert!(parts_s["wall_seconds"].as_f64().unwrap() > *wall_before.last().unwrap());
     // The work done, in particle-steps, is that of the unbroken run, and it is the particle
@@ -268,8 +265,7 @@ fn a_run_made_unstable_stops_with_the_fault_a_good_checkpoint_and_a_snapshot() {
         ck.test.world.step, good_step,
         "the checkpoint is from before the fault"
     );
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let s = summary(&dir);
     assert_eq!(s["completed"], false);
 }
 

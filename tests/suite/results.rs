@@ -1,7 +1,7 @@
 //! The results a user reads (issue 4): the files of a small crushing run, its plots and report,
 //! `analyze`, `predict` and `compare`.
 
-use super::{run_into, run_ok};
+use super::{run_into, run_ok, summary};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -81,8 +81,7 @@ fn a_crushing_run_writes_results_plots_and_a_report_and_analyze_rewrites_them() 
     let last = grading.lines().last().unwrap();
     assert!(last.ends_with(",100.0"), "{last}");
 
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    let s = summary(&run);
     for key in [
         "yield_stress_pa",
         "yield_stress_casagrande_pa",

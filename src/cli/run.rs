@@ -376,6 +376,7 @@ fn summary_json(
             "max_inertial_number": c.solver.max_inertial_number,
             "max_inertial_number_measured": recs.iter().map(|r| r.inertial_number).fold(0.0, f64::max),
             "servo_gain": c.solver.servo_gain,
+            "servo_max_boost": c.solver.servo_max_boost,
             "skin_m": w.solver.skin,
             "contact_model": format!("{:?}", c.contact.model),
             "neighbour_rebuilds": w.contacts.rebuilds,

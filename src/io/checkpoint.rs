@@ -13,9 +13,9 @@ use std::path::{Path, PathBuf};
 
 /// First bytes of every checkpoint.
 pub const MAGIC: &[u8; 8] = b"GRNBRKCP";
-/// Format version; a different one is refused (7: the crushing parameters hold
-/// `max_fraction_per_check`).
-pub const FORMAT_VERSION: u32 = 7;
+/// Format version; a different one is refused (8: the cursor holds the servo's adaptive
+/// state).
+pub const FORMAT_VERSION: u32 = 8;
 /// The checkpoint of a run folder.
 pub const FILE: &str = "checkpoint.bin";
 /// The previous checkpoint, kept until a new one is complete.

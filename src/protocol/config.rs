@@ -274,6 +274,9 @@ pub struct SolverConfig {
     pub max_inertial_number: f64,
     /// Servo gain as a fraction of the platen contact stiffness (PFC-style), (0, 1].
     pub servo_gain: f64,
+    /// Largest factor by which the servo may raise its gain while the stress error closes
+    /// slowly (1 = a fixed gain), [1, 1000].
+    pub servo_max_boost: f64,
     /// Steps between equilibrium checks.
     pub check_interval: usize,
     /// Give up on a stage after this many steps.
@@ -302,6 +305,7 @@ impl Default for SolverConfig {
             stress_tolerance: 0.01,
             max_inertial_number: 1e-3,
             servo_gain: 0.01,
+            servo_max_boost: 1.0,
             check_interval: 100,
             max_steps_per_stage: 400_000,
             max_overlap_ratio: 0.5,
@@ -852,6 +856,13 @@ impl Config {
         if !(v.servo_gain > 0.0 && v.servo_gain <= 1.0) {
             return Err(bad("solver.servo_gain", v.servo_gain, "0 < value <= 1"));
         }
+        if !(1.0..=1000.0).contains(&v.servo_max_boost) {
+            return Err(bad(
+                "solver.servo_max_boost",
+                v.servo_max_boost,
+                "1 <= value <= 1000",
+            ));
+        }
         if v.check_interval == 0 {
             return Err(bad("solver.check_interval", 0, "an integer >= 1"));
         }
@@ -956,6 +967,7 @@ mod tests {
         assert!(err("[loading]\nunload_pa = [1e6, 5e6]\n").contains("loading.unload_pa[1]"));
         assert!(err("[contact]\nmodel = \"hooke\"\n").contains("unknown variant `hooke`"));
         assert!(err("[solver]\nlocal_damping = 1.0\n").contains("solver.local_damping"));
+        assert!(err("[solver]\nservo_max_boost = 0.5\n").contains("solver.servo_max_boost"));
         assert!(err("[sample.grading]\nkind = \"table\"\nsieve_m = [1e-3, 2e-3]\npercent_passing = [50, 20]\n").contains("sample.grading"));
         assert!(err("[solver]\nseed = \"x\"\n").contains("invalid type"));
         assert!(err("[crushing]\nweibull_modulus = 0\n").contains("crushing.weibull_modulus = 0"));

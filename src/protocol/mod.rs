@@ -15,8 +15,8 @@ use crate::dem::materials::{ContactModel, Material, PairParameters};
 use crate::dem::{ParticleSet, World};
 use config::{Config, ContactModelName, D50Reference};
 use oedometer::{
-    Cell, Servo, StageControl, StageError, StageProgress, StageResume, max_platen_speed, measure,
-    run_stage, top_height,
+    Cell, Servo, ServoState, StageControl, StageError, StageProgress, StageResume,
+    max_platen_speed, measure, run_stage, top_height,
 };
 use std::time::Instant;
 
@@ -107,6 +107,8 @@ pub struct Cursor {
     pub stage_height: f64,
     /// Simulated time when the stage started, s.
     pub stage_time: f64,
+    /// The servo's adaptive state at `steps`.
+    pub servo: ServoState,
 }
 
 impl Cursor {
@@ -117,6 +119,7 @@ impl Cursor {
             steps: 0,
             stage_height: top_height(w),
             stage_time: w.time,
+            servo: ServoState::default(),
         }
     }
 
@@ -327,6 +330,8 @@ impl OedometerTest {
         let control_for = |h: f64, d50: f64| StageControl {
             servo: Servo {
                 gain: c.solver.servo_gain,
+                max_boost: c.solver.servo_max_boost,
+                relax_above_target: true,
                 max_speed: max_platen_speed(
                     c.solver.max_inertial_number,
                     h,
@@ -552,6 +557,7 @@ impl OedometerTest {
             let stage = cursor.stage;
             let target = self.targets[stage];
             let mut ctl = self.control;
+            ctl.servo.relax_above_target = false;
             ctl.servo.max_speed = max_platen_speed(
                 self.config.solver.max_inertial_number,
                 cursor.stage_height,
@@ -583,12 +589,14 @@ impl OedometerTest {
                     &mut crush,
                     StageResume {
                         steps: cursor.steps,
+                        servo: cursor.servo,
                         pause: &mut pause,
                     },
                 )?
             };
             if end.paused {
                 cursor.steps = end.steps;
+                cursor.servo = end.servo;
                 self.observe(obs, None, &cursor)?;
                 if obs.stop_requested() {
                     return Err(StageError::Stopped(STOPPED.into()).into());

@@ -107,18 +107,26 @@ pub fn measure(w: &World, cell: &Cell, solid_volume: f64) -> SampleState {
 }
 
 /// The servo on the top platen: `v = g (σ_target − σ_top)`, with `g` from the current platen
-/// contact stiffness (as PFC's servo), clamped to a speed limit that keeps the inertial number
-/// at its maximum for the larger of the target and the current stress.
+/// contact stiffness (as PFC's servo) times an adaptive boost ([`ServoState`]), clamped to a
+/// speed limit that keeps the inertial number at its maximum at the target stress (in the
+/// preparation, at the larger of the target and the current stress).
 #[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
 pub struct Servo {
     /// Fraction of the stiffness-based gain, (0, 1].
     pub gain: f64,
     /// Speed limit at the stage's target stress, m/s.
     pub max_speed: f64,
+    /// Largest boost of the gain ([`ServoState`]), ≥ 1; 1 keeps the gain fixed.
+    pub max_boost: f64,
+    /// Whether the limit rises as `√(σ_top/σ_target)` above the target (the sample may relax
+    /// faster at the same inertial number); on in the preparation only, so that a stage's
+    /// reported inertial number (its mean strain rate at its final stress) stays within the
+    /// limit when unloading.
+    pub relax_above_target: bool,
 }
 
 impl Servo {
-    /// Platen velocity along z (negative = compressing), m/s.
+    /// Platen velocity along z (negative = compressing), m/s, with the gain times `boost`.
     pub fn velocity(
         &self,
         target_pa: f64,
@@ -126,16 +134,75 @@ impl Servo {
         stiffness_n_m: f64,
         area: f64,
         dt: f64,
+        boost: f64,
     ) -> f64 {
         let err = target_pa - sigma_top_pa;
-        // I ∝ ε̇ / √σ: above the target the sample may relax faster at the same inertial number.
-        let limit = self.max_speed * (sigma_top_pa / target_pa).max(1.0).sqrt();
+        let limit = if self.relax_above_target {
+            // I ∝ ε̇ / √σ.
+            self.max_speed * (sigma_top_pa / target_pa).max(1.0).sqrt()
+        } else {
+            self.max_speed
+        };
         let v = if stiffness_n_m > 0.0 {
-            self.gain * err * area / (stiffness_n_m * dt)
+            self.gain * boost * err * area / (stiffness_n_m * dt)
         } else {
             limit * err.signum()
         };
         -v.clamp(-limit, limit)
+    }
+}
+
+/// The servo's adaptive boost of its gain, updated at every equilibrium check of a stage.
+///
+/// The gain is scaled by the stiffness of the platen's contacts, which answer a platen step at
+/// once; the sample as a whole is far softer (its grains in series), so near the target a fixed
+/// gain closes the stress error at a fraction of its nominal pace (about 5e-5 of the error per
+/// step in the paper-scale run's last unloading, for a gain of 0.01). The boost grows while the
+/// error keeps its sign and falls slowly, and is cut back when the error changes sign outside
+/// the stress tolerance (an overshoot) or when the platen turned round between two checks: it
+/// then chatters on the top layer, as a fixed gain of 0.05 did at seating, and a sampled error
+/// need not show it (at a boost of 16 the platen held a mean stress 7.6 % over the target for
+/// 400,000 steps). The speed limit of the inertial number holds throughout.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ServoState {
+    /// Factor on the servo's gain, in [1, `Servo::max_boost`].
+    pub boost: f64,
+    /// Relative stress error `(σ_target − σ_top)/σ_target` at the last check (0 before one).
+    pub last_error: f64,
+}
+
+impl Default for ServoState {
+    fn default() -> Self {
+        ServoState {
+            boost: 1.0,
+            last_error: 0.0,
+        }
+    }
+}
+
+impl ServoState {
+    /// Factor on the boost while the error shrinks by less than [`Self::SLOW`] per check.
+    pub const GROW: f64 = 1.5;
+    /// Divisor of the boost after an overshoot.
+    pub const CUT: f64 = 4.0;
+    /// An error that keeps more than this fraction of itself from one check to the next is
+    /// closing too slowly.
+    pub const SLOW: f64 = 0.5;
+
+    /// Updates the boost from the relative stress `error` at a check and whether the platen
+    /// `turned` (its velocity changed sign) since the last one; errors within `band` (the
+    /// stress tolerance) leave it as it is.
+    pub fn adapt(&mut self, error: f64, turned: bool, band: f64, max_boost: f64) {
+        let last = self.last_error;
+        self.last_error = error;
+        if error.abs() <= band {
+            return;
+        }
+        if turned || (last != 0.0 && error.signum() != last.signum()) {
+            self.boost = (self.boost / Self::CUT).max(1.0);
+        } else if error.abs() > Self::SLOW * last.abs() {
+            self.boost = (self.boost * Self::GROW).min(max_boost.max(1.0));
+        }
     }
 }
 
@@ -278,6 +345,8 @@ pub struct StageControl {
 pub struct StageResume<'a> {
     /// Steps of the stage already taken (0 for a new stage).
     pub steps: usize,
+    /// The servo's state at that step.
+    pub servo: ServoState,
     /// Asked after every equilibrium check that did not end the stage; `true` returns from
     /// the stage with `paused` set, in a state from which calling again with the returned
     /// `steps` continues exactly as if it had not stopped.
@@ -287,15 +356,21 @@ pub struct StageResume<'a> {
 impl StageResume<'_> {
     /// A stage from its start that never pauses.
     pub fn new_stage(pause: &mut dyn FnMut(&World) -> bool) -> StageResume<'_> {
-        StageResume { steps: 0, pause }
+        StageResume {
+            steps: 0,
+            servo: ServoState::default(),
+            pause,
+        }
     }
 }
 
 /// How a stage run ended.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StageEnd {
     /// Steps of the stage taken so far.
     pub steps: usize,
+    /// The servo's state then.
+    pub servo: ServoState,
     /// Paused (not finished).
     pub paused: bool,
 }
@@ -336,11 +411,21 @@ pub fn run_stage(
     let area = cell.area();
     let dt = w.solver.dt;
     let mut steps = resume.steps;
+    let mut servo = resume.servo;
+    // Whether the platen's velocity changed sign since the last check; a pause comes right
+    // after a check, so it need not be kept.
+    let mut turned = false;
     loop {
         let sigma_top = -w.last.wall_force[TOP].z / area;
-        let vz = ctl
-            .servo
-            .velocity(target_pa, sigma_top, w.last.wall_stiffness[TOP], area, dt);
+        let vz = ctl.servo.velocity(
+            target_pa,
+            sigma_top,
+            w.last.wall_stiffness[TOP],
+            area,
+            dt,
+            servo.boost,
+        );
+        turned |= vz * w.walls[TOP].velocity.z < 0.0;
         w.walls[TOP].velocity = DVec3::new(0.0, 0.0, vz);
         // Only the checks read per-pair results (particle stress for crushing, records,
         // checkpoints): the other steps' pair stages keep only the per-particle sums, which are
@@ -369,8 +454,8 @@ pub fn run_stage(
                 state,
             })
             .map_err(StageError::Stopped)?;
-            let ok_stress =
-                ((state.sigma_top_pa - target_pa) / target_pa).abs() < ctl.stress_tolerance;
+            let error = (target_pa - state.sigma_top_pa) / target_pa;
+            let ok_stress = error.abs() < ctl.stress_tolerance;
             if ok_stress
                 && state.unbalanced_force_ratio < ctl.equilibrium_tolerance
                 && crush(w, state.sigma_v_pa, true) == 0
@@ -378,12 +463,16 @@ pub fn run_stage(
                 w.walls[TOP].velocity = DVec3::ZERO;
                 return Ok(StageEnd {
                     steps,
+                    servo,
                     paused: false,
                 });
             }
+            servo.adapt(error, turned, ctl.stress_tolerance, ctl.servo.max_boost);
+            turned = false;
             if (resume.pause)(w) {
                 return Ok(StageEnd {
                     steps,
+                    servo,
                     paused: true,
                 });
             }
@@ -440,5 +529,90 @@ pub fn solver_parameters(dt: f64, gravity: f64, local_damping: f64, skin: f64) -
         gravity: DVec3::new(0.0, 0.0, -gravity),
         local_damping,
         skin,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SERVO: Servo = Servo {
+        gain: 0.01,
+        max_speed: 0.05,
+        max_boost: 16.0,
+        relax_above_target: false,
+    };
+
+    /// `v` for a stress error of `err_pa` on a 1e-4 m² platen, stiffness 1e8 N/m, dt 1e-7 s.
+    fn v(err_pa: f64, sigma_top_pa: f64, boost: f64) -> f64 {
+        SERVO.velocity(sigma_top_pa + err_pa, sigma_top_pa, 1e8, 1e-4, 1e-7, boost)
+    }
+
+    #[test]
+    fn servo_is_proportional_to_the_error_over_the_contact_stiffness() {
+        // g e A / (k dt) = 0.01 · 1e5 · 1e-4 / (1e8 · 1e-7) = 0.01 m/s, downwards.
+        assert!((v(1e5, 1e6, 1.0) + 0.01).abs() < 1e-15);
+        assert!((v(-1e5, 1e6, 1.0) - 0.01).abs() < 1e-15);
+        // A boost of 3 gives three times the speed while under the limit.
+        assert!((v(1e5, 1e6, 3.0) + 0.03).abs() < 1e-15);
+    }
+
+    #[test]
+    fn the_limit_holds_at_the_target_stress_and_rises_above_it_in_the_preparation() {
+        // A large error: clamped to the limit whatever the boost.
+        assert_eq!(v(1e7, 1e6, 1.0), -SERVO.max_speed);
+        assert_eq!(v(1e7, 1e6, 16.0), -SERVO.max_speed);
+        // Unloading from 4x the target: the limit at the target stress...
+        let target = 1e6;
+        let at = |servo: Servo| servo.velocity(target, 4.0 * target, 1e8, 1e-4, 1e-7, 16.0);
+        assert_eq!(at(SERVO), SERVO.max_speed);
+        // ... or, in the preparation, √4 = 2 times higher.
+        let relaxed = Servo {
+            relax_above_target: true,
+            ..SERVO
+        };
+        assert_eq!(at(relaxed), 2.0 * SERVO.max_speed);
+    }
+
+    #[test]
+    fn boost_grows_on_a_slow_approach_and_falls_on_overshoot_or_chatter() {
+        let mut s = ServoState::default();
+        // Errors that keep their sign and shrink by less than half grow the boost by 1.5 each.
+        for (k, e) in [0.3, 0.28, 0.26].into_iter().enumerate() {
+            s.adapt(e, false, 0.01, 16.0);
+            assert!(
+                (s.boost - 1.5f64.powi(k as i32 + 1)).abs() < 1e-12,
+                "check {k}"
+            );
+        }
+        // A fast approach (more than halved) holds it.
+        let held = s.boost;
+        s.adapt(0.1, false, 0.01, 16.0);
+        assert_eq!(s.boost, held);
+        // It stops at the largest boost.
+        for _ in 0..20 {
+            s.adapt(0.1, false, 0.01, 16.0);
+        }
+        assert_eq!(s.boost, 16.0);
+        // An overshoot past the target (the error changes sign) cuts it by 4.
+        s.adapt(-0.05, false, 0.01, 16.0);
+        assert_eq!(s.boost, 4.0);
+        // So does a platen that turned round between checks, though the error kept its sign.
+        s.adapt(-0.05, true, 0.01, 16.0);
+        assert_eq!(s.boost, 1.0);
+        // Never below 1.
+        s.adapt(0.05, true, 0.01, 16.0);
+        assert_eq!(s.boost, 1.0);
+        // Within the stress tolerance nothing changes, turned or not.
+        s.boost = 2.0;
+        s.adapt(0.005, true, 0.01, 16.0);
+        s.adapt(-0.005, false, 0.01, 16.0);
+        assert_eq!(s.boost, 2.0);
+        // A largest boost of 1 is a fixed gain.
+        let mut fixed = ServoState::default();
+        for e in [0.3, 0.29, 0.28] {
+            fixed.adapt(e, false, 0.01, 1.0);
+        }
+        assert_eq!(fixed.boost, 1.0);
     }
 }

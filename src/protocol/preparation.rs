@@ -240,6 +240,7 @@ pub fn prepare(
                     w.last.wall_stiffness[TOP],
                     area,
                     w.solver.dt,
+                    1.0,
                 );
                 w.walls[TOP].velocity = DVec3::new(0.0, 0.0, vz);
             },

@@ -6,13 +6,15 @@ use grainbreak::io::checkpoint;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// A short crushing run: 150 weak grains, 0.1 → 4 MPa and back to 1 MPa (about 45,000 steps).
+/// A short crushing run: 150 weak grains, 0.1 → 4 MPa and back to 1 MPa, with the servo's
+/// adaptive gain (its state is part of what a resume must restore).
 fn config(dir: &Path) -> PathBuf {
     let p = dir.join("weak.toml");
     std::fs::write(
         &p,
         "[sample]\nn_particles = 150\npreparation_attempts = 1\n\
          [loading]\nstages_pa = [1e5, 1e6, 2e6, 4e6, 1e6]\n\
+         [solver]\nservo_max_boost = 16.0\n\
          [crushing]\nsigma_ref_pa = 8e6\n[output]\nvtk = false\nplots = false\n",
     )
     .unwrap();

@@ -161,8 +161,9 @@ impl Servo {
 /// error keeps its sign and falls slowly, and is cut back when the error changes sign outside
 /// the stress tolerance (an overshoot) or when the platen turned round between two checks: it
 /// then chatters on the top layer, as a fixed gain of 0.05 did at seating, and a sampled error
-/// need not show it (at a boost of 16 the platen held a mean stress 7.6 % over the target for
-/// 400,000 steps). The speed limit of the inertial number holds throughout.
+/// need not show it (without this test, at a largest boost of 16, the platen held a mean
+/// stress 7.6 % over the target for 400,000 steps). The speed limit of the inertial number
+/// holds throughout.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ServoState {
     /// Factor on the servo's gain, in [1, `Servo::max_boost`].

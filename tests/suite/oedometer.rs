@@ -1,5 +1,5 @@
-//! Oedometer-level physics (SCIENCE.md §7 items 5 and 6, the energy budget and thread
-//! invariance) on small uncrushable samples.
+//! Oedometer-level physics (SCIENCE.md §7 items 5 and 6, the energy budget, thread invariance
+//! and the servo's boost as a quasi-static acceleration) on small uncrushable samples.
 
 use super::{Collect, bits, on_threads, record_bits};
 use grainbreak::analysis::grading::GradingCurve;
@@ -184,5 +184,50 @@ fn first_preparation_friction_is_the_configured_one() {
         "e {} at friction 0.4 against {} at 0.02",
         loose[0].1,
         densest[0].1
+    );
+}
+
+/// The servo's adaptive boost (`solver.servo_max_boost`) is a quasi-static acceleration: on an
+/// uncrushable sample it reaches the same states (void ratio, K₀) in fewer steps than the fixed
+/// gain, and keeps the stage-mean inertial number under its limit.
+#[test]
+fn servo_boost_reaches_the_same_states_in_fewer_steps() {
+    let stages = [1e5, 1e6, 4e6, 1e6];
+    let runs: Vec<Vec<Record>> = [1.0, 16.0]
+        .into_iter()
+        .map(|boost| {
+            let mut c = small_config(300, 0.5, &stages);
+            c.solver.servo_max_boost = boost;
+            c.validate().unwrap();
+            run(&c).1
+        })
+        .collect();
+    let steps = |recs: &[Record]| recs.last().unwrap().step - recs[0].step;
+    let (fixed, boosted) = (&runs[0], &runs[1]);
+    println!(
+        "steps after seating: fixed {}, boosted {}",
+        steps(fixed),
+        steps(boosted)
+    );
+    for (a, b) in fixed.iter().zip(boosted) {
+        println!(
+            "{:.2e} Pa: e {:.5} / {:.5}, K0 {:.4} / {:.4}, I {:.1e} / {:.1e}",
+            a.target_pa,
+            a.state.void_ratio,
+            b.state.void_ratio,
+            a.state.k0,
+            b.state.k0,
+            a.inertial_number,
+            b.inertial_number
+        );
+        assert!((a.state.void_ratio - b.state.void_ratio).abs() < 1e-3);
+        assert!((a.state.k0 - b.state.k0).abs() < 0.03 * a.state.k0);
+        assert!(b.inertial_number <= 1e-3 * 1.01, "{}", b.inertial_number);
+    }
+    assert!(
+        (steps(boosted) as f64) < 0.75 * steps(fixed) as f64,
+        "boosted {} against fixed {} steps",
+        steps(boosted),
+        steps(fixed)
     );
 }

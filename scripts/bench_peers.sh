@@ -13,7 +13,12 @@
 # LIGGGHTS: timed region = the `Loop time` of its second (timed) run, parsed as in
 # peers/summarize.py. grainbreak: `grainbreak bench --json --threads N --steps STEPS
 # --warmup WARM`, one JSON object on stdout. cpu_check.sh runs at the start and the end.
-# Output in OUTDIR: raw logs, progress.txt, runs.csv, summary.md.
+# Before every 2-thread/2-rank run, scripts/pingpong.c (built with cc, when there is one)
+# measures the cache-line round trip between the two vCPUs: about 100 ns when they share an
+# L3, 330-500 ns when the host has put them on core complexes that share none, which it
+# changes from one minute to the next and which a grainbreak 2-thread step is sensitive to
+# (docs/performance.md, section 1-2). The summary splits the 2-thread figures by it.
+# Output in OUTDIR: raw logs, progress.txt, runs.csv, roundtrip.csv, summary.md.
 set -euo pipefail
 
 ORIG_PWD=$PWD
@@ -150,6 +155,43 @@ for eng in ("liggghts", "grainbreak"):
     s = med[(eng, 2)] / med[(eng, 1)] if (eng, 1) in med and (eng, 2) in med else None
     L.append(f"| {eng} | {fmt(s)} |")
 L.append("")
+
+# The vCPUs' cache-line round trip before each 2-thread/2-rank run (roundtrip.csv).
+SHARED_NS = 200   # below: the two vCPUs share an L3
+trip = {}
+rt = os.path.join(out, "roundtrip.csv")
+if os.path.exists(rt):
+    for line in open(rt).read().splitlines()[1:]:
+        e, t, r, ns = line.split(",")
+        if ns:
+            trip[(e, int(t), int(r))] = float(ns)
+if trip:
+    per = {(r["engine"], r["want_threads"], r["repeat"]): r["pst"] for r in rows}
+    L.append("## Two threads, repeat by repeat, with the vCPUs' cache-line round trip\n")
+    L.append(f"(measured just before each run by scripts/pingpong.c; under {SHARED_NS} ns the two "
+             "vCPUs share an L3)\n")
+    L.append("| repeat | LIGGGHTS 2 ranks, round trip ns | particle-steps/s | speed-up | "
+             "grainbreak 2 threads, round trip ns | particle-steps/s | speed-up | ratio |")
+    L.append("|---|---|---|---|---|---|---|---|")
+    split = {}
+    for rep in sorted({r["repeat"] for r in rows}):
+        cells, sp = [], {}
+        for eng in ("liggghts", "grainbreak"):
+            two, one, ns = per.get((eng, 2, rep)), per.get((eng, 1, rep)), trip.get((eng, 2, rep))
+            sp[eng] = two / one if two and one else None
+            cells += ["n/a" if ns is None else f"{ns:.0f}", "n/a" if two is None else f"{two:.3g}",
+                      fmt(sp[eng])]
+            if sp[eng] is not None and ns is not None:
+                split.setdefault((eng, ns < SHARED_NS), []).append(sp[eng])
+        g2, l2 = per.get(("grainbreak", 2, rep)), per.get(("liggghts", 2, rep))
+        L.append(f"| {rep} | " + " | ".join(cells) + f" | {fmt(g2 / l2 if g2 and l2 else None)} |")
+    L.append("")
+    L.append("| engine | vCPUs | runs | speed-up per repeat (2-thread run / 1-thread run of the repeat), median |")
+    L.append("|---|---|---|---|")
+    for (eng, shared), v in sorted(split.items()):
+        L.append(f"| {eng} | {'share an L3' if shared else 'share no L3'} | {len(v)} | "
+                 f"{statistics.median(v):.3f} (min {min(v):.3f}, max {max(v):.3f}) |")
+    L.append("")
 if len(steps_seen) > 1 or len(n_seen) > 1:
     problems.append(f"runs differ in steps {steps_seen} or particles {n_seen}: ratios compare unlike runs")
 if problems:
@@ -173,7 +215,7 @@ if [[ "${1:-}" == "--summarize" ]]; then
   summarize "$(abspath "$2")"; cat "$(abspath "$2")/summary.md"; exit 0
 fi
 if [[ "${1:-}" == "-h" || "${1:-}" == "--help" ]]; then
-  sed -n '2,16p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0
+  sed -n '2,21p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0
 fi
 
 # ---------------------------------------------------------------- arguments and checks
@@ -223,6 +265,18 @@ echo "== cpu_check (start)"
 bash "$WORK/peers/common/cpu_check.sh" | tee "$OUTDIR/cpu_check_start.txt"
 
 FAILED=0
+PINGPONG=
+if command -v cc >/dev/null && cc -O2 -pthread "$ROOT/scripts/pingpong.c" -o "$WORK/pingpong" 2>/dev/null; then
+  PINGPONG=$WORK/pingpong
+else
+  echo "bench_peers: no C compiler, so no cache-line round trips (roundtrip.csv stays empty)" >&2
+fi
+echo "engine,threads,repeat,round_trip_ns" > "$OUTDIR/roundtrip.csv"
+roundtrip() {   # roundtrip ENGINE THREADS REP: the vCPUs' round trip just before a 2-thread run
+  local ns=
+  [[ -n "$PINGPONG" ]] && ns=$("$PINGPONG" | awk '{print $(NF-1)}')
+  echo "$1,$2,$3,$ns" >> "$OUTDIR/roundtrip.csv"
+}
 stamp() { date +%s.%N; }
 record() {   # record ENGINE THREADS REP RC T0 T1
   printf '%s %s threads=%s rep=%s rc=%s process_wall=%.2fs\n' "$(date -u +%H:%M:%S)" "$1" "$2" "$3" "$4" \
@@ -249,7 +303,9 @@ for rep in $(seq 1 "$REPEATS"); do
   echo "== repeat $rep/$REPEATS"
   run_liggghts 1 "$rep"
   run_grainbreak 1 "$rep"
+  roundtrip liggghts 2 "$rep"
   run_liggghts 2 "$rep"
+  roundtrip grainbreak 2 "$rep"
   run_grainbreak 2 "$rep"
 done
 

@@ -147,17 +147,19 @@ fn is_set(bits: &[u64], k: usize) -> bool {
 }
 
 /// Adds the results of the overlapping pairs of a chunk (`near`: one bit per pair, as
-/// [`lanes::Chunk::held`]) to the sums of their particles, in pair order: `f` to `i`'s,
-/// `−f` to `j`'s, and the torques at `2k` and `2k + 1`. A side whose particle is a `boundary`
-/// one is not summed: its torque is stored to `store` (chunk-local, like `torque`) if given.
-/// The pairs apart add nothing: their force and torques are `+0`, and a sum started at `+0`
-/// never becomes `−0`, so adding them would leave every sum's bits as they are.
+/// [`lanes::Chunk::held`]; the chunk's first pair is pair `base` of the list) to the sums of
+/// their particles, in pair order: `f` to `i`'s, `−f` to `j`'s, and the torques at `2k` and
+/// `2k + 1`. A side whose particle is a `boundary` one is not summed but put in `out`, the
+/// outbox of the chunk's share. The pairs apart add nothing: their force and torques are `+0`,
+/// and a sum started at `+0` never becomes `−0`, so adding them would leave every sum's bits as
+/// they are.
 ///
 /// # Safety
 /// Every particle of these pairs must have an entry in `sums`, and every one that is not a
-/// `boundary` one must be this thread's alone.
+/// `boundary` one must be this thread's alone; no other thread may write to `out` meanwhile.
 #[allow(clippy::too_many_arguments)]
 unsafe fn scatter(
+    base: usize,
     i: &[u32],
     j: &[u32],
     near: &[u8],
@@ -165,25 +167,17 @@ unsafe fn scatter(
     torque: &[DVec3],
     boundary: &[u64],
     sums: &Sums,
-    store: Option<Stored>,
+    out: &Outbox,
 ) {
     // SAFETY: the caller's contract. With one thread there are no boundary particles, and
     // then a build without their tests runs.
     unsafe {
         if boundary.is_empty() {
-            scatter_with::<false>(i, j, near, force, torque, boundary, sums, None)
+            scatter_with::<false>(base, i, j, near, force, torque, boundary, sums, out)
         } else {
-            scatter_with::<true>(i, j, near, force, torque, boundary, sums, store)
+            scatter_with::<true>(base, i, j, near, force, torque, boundary, sums, out)
         }
     }
-}
-
-/// Where [`scatter`] stores the results of the pairs of boundary particles, which the gather
-/// reads back: the chunk's entries of [`ContactSet::torque`], and of [`ContactSet::force`] when
-/// the chunk's forces went to a scratch row.
-struct Stored<'a> {
-    torque: &'a mut [DVec3],
-    force: Option<&'a mut [DVec3]>,
 }
 
 /// [`scatter`], testing for boundary particles where `BOUNDARY`.
@@ -193,6 +187,7 @@ struct Stored<'a> {
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 unsafe fn scatter_with<const BOUNDARY: bool>(
+    base: usize,
     i: &[u32],
     j: &[u32],
     near: &[u8],
@@ -200,7 +195,7 @@ unsafe fn scatter_with<const BOUNDARY: bool>(
     torque: &[DVec3],
     boundary: &[u64],
     sums: &Sums,
-    mut store: Option<Stored>,
+    out: &Outbox,
 ) {
     let n = i.len();
     assert!(
@@ -222,12 +217,8 @@ unsafe fn scatter_with<const BOUNDARY: bool>(
             let f = force[k];
             for (side, particle, fs) in [(2 * k, a, f), (2 * k + 1, b, -f)] {
                 if BOUNDARY && is_set(boundary, particle) {
-                    if let Some(st) = store.as_mut() {
-                        st.torque[side] = torque[side];
-                        if let Some(stored) = st.force.as_deref_mut() {
-                            stored[k] = f;
-                        }
-                    }
+                    // SAFETY: the caller's contract.
+                    unsafe { out.put(base + k, particle, side % 2 == 1, fs, torque[side]) };
                 } else {
                     // SAFETY: a particle of the list, so it has sums, and not a boundary one,
                     // so this thread's alone (the caller's contract).
@@ -235,6 +226,65 @@ unsafe fn scatter_with<const BOUNDARY: bool>(
                 }
             }
         }
+    }
+}
+
+/// Where the pair stage puts the results of the pairs of the boundary particles that lie in
+/// one share of the pair chunks, for the gather to sum: one entry per side of such a pair
+/// (the force on the particle, N, and its torque, N m), grouped by particle and in pair order
+/// within it, so that the gather reads a particle's entries in one run and the other core's
+/// in a few cache lines, where reading them among all the pairs' results took a line or more
+/// per pair. Apart pairs' entries stay `+0`.
+struct Outbox<'a> {
+    entries: *mut [DVec3; 2],
+    len: usize,
+    /// Per boundary particle (by rank in [`ContactSet::boundary_list`]): where its entries
+    /// start, less the number of its pairs in the shares before (wrapping), so that adding a
+    /// pair's place in the particle's pair-order list gives the pair's entry.
+    slot_base: &'a [u32],
+    rank: &'a [u32],
+    first_start: &'a [u32],
+    second_start: &'a [u32],
+    second: &'a [u32],
+}
+
+// SAFETY: an outbox is written by one thread at a time (the contract of `put`).
+unsafe impl Sync for Outbox<'_> {}
+
+impl Outbox<'_> {
+    /// Clears every entry to `+0`.
+    ///
+    /// # Safety
+    /// As [`Outbox::put`].
+    unsafe fn clear(&self) {
+        // SAFETY: `entries` holds `len` entries; the caller's contract for exclusive access.
+        unsafe { std::slice::from_raw_parts_mut(self.entries, self.len) }.fill([DVec3::ZERO; 2]);
+    }
+
+    /// Puts the result of pair `pair`'s side on `particle` (a boundary one; the pair's second
+    /// particle where `is_j`): the force on it, N, and its torque, N m.
+    ///
+    /// # Safety
+    /// No other thread may read or write this outbox meanwhile.
+    #[inline(always)]
+    unsafe fn put(&self, pair: usize, particle: usize, is_j: bool, f: DVec3, t: DVec3) {
+        let (a, b) = (
+            self.second_start[particle] as usize,
+            self.second_start[particle + 1] as usize,
+        );
+        // Its place among its pairs: those where it is `j` come first.
+        let place = if is_j {
+            self.second[a..b]
+                .iter()
+                .position(|&q| q as usize == pair)
+                .expect("a pair of the particle")
+        } else {
+            (b - a) + pair - self.first_start[particle] as usize
+        };
+        let slot = self.slot_base[self.rank[particle] as usize].wrapping_add(place as u32) as usize;
+        assert!(slot < self.len, "entry {slot} of an outbox of {}", self.len);
+        // SAFETY: in bounds (checked above); the caller's contract for exclusive access.
+        unsafe { *self.entries.add(slot) = [f, t] };
     }
 }
 
@@ -384,10 +434,9 @@ pub struct ContactSet {
     pub references: Vec<Reference>,
     /// Force on particle `i` from `j` in the last step, N.
     pub force: Vec<DVec3>,
-    /// Torques of each pair, N m, on `i` at `2p` and on `j` at `2p + 1`, where the gather needs
-    /// them: the sides of [`ContactSet::boundary`] particles, and every side of the chunks
-    /// that a thread took from another's share. The other torques go straight into the
-    /// particles' sums, and their entries here are stale.
+    /// Torques of each pair, N m, on `i` at `2p` and on `j` at `2p + 1`, for the chunks that a
+    /// thread took from another's share, which are summed after the stage. The other torques
+    /// go straight into the particles' sums or the outboxes, and their entries here are stale.
     #[serde(skip)]
     torque: Vec<DVec3>,
     /// Normal force magnitude in the last step, N (0 when not touching).
@@ -446,6 +495,20 @@ pub struct ContactSet {
     /// The boundary particles, in order.
     #[serde(skip)]
     boundary_list: Vec<u32>,
+    /// Per particle, its rank in `boundary_list` (0 for the others).
+    #[serde(skip)]
+    boundary_rank: Vec<u32>,
+    /// Per share of the pair chunks, the [`Outbox`] entries of the pairs of its boundary
+    /// particles that lie in the share.
+    #[serde(skip)]
+    outbox: Vec<Vec<[DVec3; 2]>>,
+    /// Per share, where each boundary particle's entries start in its outbox, by rank, and
+    /// one past the last.
+    #[serde(skip)]
+    outbox_start: Vec<Vec<u32>>,
+    /// Per share, [`Outbox::slot_base`].
+    #[serde(skip)]
+    slot_base: Vec<Vec<u32>>,
     /// The thread count, rebuild and particle count that `boundary` was made for.
     #[serde(skip)]
     boundary_for: Option<(usize, u64, usize)>,
@@ -677,12 +740,49 @@ impl ContactSet {
         }
         // Empty where no particle is one: the pair stage then takes a build without the tests.
         self.boundary = Vec::new();
+        self.boundary_rank = Vec::new();
         if !self.boundary_list.is_empty() {
             self.boundary = vec![0; n.div_ceil(64)];
-            for &k in &self.boundary_list {
+            self.boundary_rank = vec![0; n];
+            for (r, &k) in self.boundary_list.iter().enumerate() {
                 self.boundary[k as usize / 64] |= 1 << (k % 64);
+                self.boundary_rank[k as usize] = r as u32;
             }
         }
+        // Each boundary particle's entries in each share's outbox: its pairs in pair order
+        // (those as `j`, then those as `i`) fall into the shares in share order.
+        let shares = threads.max(1);
+        self.outbox_start = vec![vec![0u32]; shares];
+        self.slot_base = vec![Vec::with_capacity(self.boundary_list.len()); shares];
+        for &k in &self.boundary_list {
+            let k = k as usize;
+            let mut count = vec![0u32; shares];
+            let (s0, s1) = (
+                self.second_start[k] as usize,
+                self.second_start[k + 1] as usize,
+            );
+            let as_i = self.first_start[k]..self.first_start[k + 1];
+            for pair in self.second[s0..s1].iter().copied().chain(as_i) {
+                count[share(pair)] += 1;
+            }
+            let mut before = 0u32;
+            for ((starts, bases), c) in self
+                .outbox_start
+                .iter_mut()
+                .zip(&mut self.slot_base)
+                .zip(count)
+            {
+                let start = *starts.last().expect("starts at 0");
+                bases.push(start.wrapping_sub(before));
+                starts.push(start + c);
+                before += c;
+            }
+        }
+        self.outbox = self
+            .outbox_start
+            .iter()
+            .map(|st| vec![[DVec3::ZERO; 2]; *st.last().expect("starts at 0") as usize])
+            .collect();
         self.boundary_for = Some((threads, self.rebuilds, n));
     }
 
@@ -852,6 +952,22 @@ impl ContactSet {
             (0..self.totals.len()).map(|_| Default::default()).collect()
         };
         let (pi, pj, boundary) = (&self.i, &self.j, &self.boundary);
+        let bounds = share_bounds(self.totals.len(), threads);
+        let share_of = |c: usize| bounds[1..].partition_point(|&e| e <= c);
+        let outboxes: Vec<Outbox> = self
+            .outbox
+            .iter_mut()
+            .zip(&self.slot_base)
+            .map(|(entries, slot_base)| Outbox {
+                entries: entries.as_mut_ptr(),
+                len: entries.len(),
+                slot_base,
+                rank: &self.boundary_rank,
+                first_start: &self.first_start,
+                second_start: &self.second_start,
+                second: &self.second,
+            })
+            .collect();
         let mut taken = vec![false; self.totals.len()];
         // Pairs are in the order of their first particle, so the threads' shares of the pair
         // chunks follow their shares of the particles in the other stages.
@@ -891,19 +1007,15 @@ impl ContactSet {
                         lanes::index_references(refs, base, &mut slots[..n]);
                         &slots[..n]
                     };
-                    let (torque, force, fnm, store) = if owned {
-                        let (force, fnm, kept_force) = if sums_only {
-                            (&mut scratch_force[..n], &mut scratch_fnm[..n], Some(force))
+                    let (torque, force, fnm) = if owned {
+                        let (force, fnm) = if sums_only {
+                            (&mut scratch_force[..n], &mut scratch_fnm[..n])
                         } else {
-                            (force, fnm, None)
+                            (force, fnm)
                         };
-                        let store = Stored {
-                            torque: stored,
-                            force: kept_force,
-                        };
-                        (&mut torque[..2 * n], force, fnm, Some(store))
+                        (&mut torque[..2 * n], force, fnm)
                     } else {
-                        (stored, force, fnm, None)
+                        (stored, force, fnm)
                     };
                     let mut ch = Chunk {
                         p,
@@ -923,11 +1035,18 @@ impl ContactSet {
                     };
                     *tot = force_chunk(&mut ch, &law, dt, reference_force_cap);
                     if owned {
+                        let s = share_of(c);
+                        let out = &outboxes[s];
                         // SAFETY: the particles that are not boundary ones have all their pairs
-                        // in this share, whose owned chunks run on this thread alone.
+                        // in this share, whose owned chunks run on this thread alone, one at a
+                        // time, from the share's first (which clears its outbox).
                         unsafe {
+                            if c == bounds[s] {
+                                out.clear();
+                            }
                             scatter(
-                                ch.i, ch.j, ch.held, ch.force, ch.torque, boundary, &sums, store,
+                                base, ch.i, ch.j, ch.held, ch.force, ch.torque, boundary, &sums,
+                                out,
                             )
                         };
                     }
@@ -935,12 +1054,19 @@ impl ContactSet {
                 *taken = !owned;
             },
         );
-        // The chunks other threads took, in order: the last of their shares.
+        // The chunks other threads took, in order: the last of their shares (all of it where
+        // its first was taken, and then its outbox is cleared first).
         for c in (0..taken.len()).filter(|&c| taken[c]) {
             let (a, b) = (c * PAIR_CHUNK, ((c + 1) * PAIR_CHUNK).min(np));
-            // SAFETY: the stage is over; this thread alone adds to the sums.
+            let s = share_of(c);
+            let out = &outboxes[s];
+            // SAFETY: the stage is over; this thread alone adds to the sums and outboxes.
             unsafe {
+                if c == bounds[s] {
+                    out.clear();
+                }
                 scatter(
+                    a,
                     &pi[a..b],
                     &pj[a..b],
                     &self.held[a / 8..b.div_ceil(8)],
@@ -948,10 +1074,11 @@ impl ContactSet {
                     &self.torque[2 * a..2 * b],
                     boundary,
                     &sums,
-                    None,
+                    out,
                 )
             };
         }
+        drop(outboxes);
         let mut sum = PairTotals::default();
         self.totals.iter().for_each(|t| sum.add(t));
         sum
@@ -975,20 +1102,30 @@ impl ContactSet {
     }
 
     /// The pair sums of the [`ContactSet::boundary`] particles among `first..first + force.len()`
-    /// (which the pair stage left out), written to their entries of `force` (N) and `torque`
-    /// (N m); the others are left as they are.
+    /// (which the last pair stage left out, and put in its outboxes), written to their entries
+    /// of `force` (N) and `torque` (N m), in pair order; the others are left as they are.
     ///
     /// # Panics
-    /// As [`ContactSet::pair_force_sum`], or if `torque` is shorter than `force`.
+    /// If `torque` is shorter than `force`.
     pub fn gather_boundary(&self, first: usize, force: &mut [DVec3], torque: &mut [DVec3]) {
-        let np = self.index_checked.expect("a pair stage must run first");
-        let (pf, pt) = (&self.force[..np], &self.torque[..2 * np]);
+        assert!(torque.len() >= force.len(), "a torque per force");
         let list = &self.boundary_list;
         let from = list.partition_point(|&k| (k as usize) < first);
         let end = first + force.len();
-        for &k in list[from..].iter().take_while(|&&k| (k as usize) < end) {
+        for (r, &k) in list.iter().enumerate().skip(from) {
             let k = k as usize;
-            (force[k - first], torque[k - first]) = self.sum_of(k, pf, pt);
+            if k >= end {
+                break;
+            }
+            let (mut f, mut t) = (DVec3::ZERO, DVec3::ZERO);
+            // The shares' entries in share order: the particle's pairs in pair order.
+            for (entries, start) in self.outbox.iter().zip(&self.outbox_start) {
+                for [ef, et] in &entries[start[r] as usize..start[r + 1] as usize] {
+                    f += *ef;
+                    t += *et;
+                }
+            }
+            (force[k - first], torque[k - first]) = (f, t);
         }
     }
 

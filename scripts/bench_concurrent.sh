@@ -77,7 +77,7 @@ for eng in ("grainbreak", "liggghts"):
         g = {(r["mode"], r["vcpu"]): r for r in rows if r["engine"] == eng and int(r["repeat"]) == rep}
         a, p0, p1, two = (g[k]["wall_s"] for k in (("alone", "0"), ("pair", "0"), ("pair", "1"), ("two", "01")))
         slow = max(p0, p1) / a          # the slower of the two, as a 2-thread step waits for it
-        allow, sp = 2 * a / (p0 + p1), a / two   # throughput of the pair / alone; speed-up
+        allow, sp = 2 * a / max(p0, p1), a / two   # two halves that share nothing; the engine's
         summ.setdefault(eng, []).append((slow, sp, allow))
         print(f"| {eng} | {rep} | {g[('alone','0')]['roundtrip_ns']} | {a:.3f} | {p0:.3f} / {p1:.3f} | {slow:.3f} | {sp:.3f} | {allow:.3f} |")
 for eng, v in summ.items():

@@ -754,9 +754,10 @@ impl ContactSet {
         let shares = threads.max(1);
         self.outbox_start = vec![vec![0u32]; shares];
         self.slot_base = vec![Vec::with_capacity(self.boundary_list.len()); shares];
+        let mut count = vec![0u32; shares];
         for &k in &self.boundary_list {
             let k = k as usize;
-            let mut count = vec![0u32; shares];
+            count.fill(0);
             let (s0, s1) = (
                 self.second_start[k] as usize,
                 self.second_start[k + 1] as usize,
@@ -770,12 +771,12 @@ impl ContactSet {
                 .outbox_start
                 .iter_mut()
                 .zip(&mut self.slot_base)
-                .zip(count)
+                .zip(&count)
             {
                 let start = *starts.last().expect("starts at 0");
                 bases.push(start.wrapping_sub(before));
-                starts.push(start + c);
-                before += c;
+                starts.push(start + *c);
+                before += *c;
             }
         }
         self.outbox = self
@@ -1098,7 +1099,30 @@ impl ContactSet {
     pub fn pair_force_sum(&self, k: usize) -> DVec3 {
         let np = self.index_checked.expect("a pair stage must run first");
         assert!(!self.results_stale, "the last pair stage kept only sums");
-        self.sum_of(k, &self.force[..np], &self.torque[..2 * np]).0
+        let force = &self.force[..np];
+        let near = |p: usize| lanes::bit(&self.held, p);
+        let mut f = DVec3::ZERO;
+        // First the pairs where `k` is `j`: they come first in pair order. The force on `j` is
+        // the opposite of the pair's; `f − F` is `f + (−F)` to the bit. Pairs apart are left
+        // out, as the pair stage leaves them (their entries may be stale).
+        let (a, b) = (
+            self.second_start[k] as usize,
+            self.second_start[k + 1] as usize,
+        );
+        for &p in &self.second[a..b] {
+            let p = p as usize;
+            if near(p) {
+                f -= force[p];
+            }
+        }
+        // Then its pairs as `i`: one run of the list.
+        let run = self.first_start[k] as usize..self.first_start[k + 1] as usize;
+        for (p, &fp) in run.clone().zip(&force[run]) {
+            if near(p) {
+                f += fp;
+            }
+        }
+        f
     }
 
     /// The pair sums of the [`ContactSet::boundary`] particles among `first..first + force.len()`
@@ -1127,37 +1151,6 @@ impl ContactSet {
             }
             (force[k - first], torque[k - first]) = (f, t);
         }
-    }
-
-    /// The sums of particle `k`'s pairs from the stored results `force` and `torque` (cut to
-    /// the pair count), in the order of [`ContactSet::compute_forces`], its pairs apart left
-    /// out as there (their entries may be stale).
-    #[inline(always)]
-    fn sum_of(&self, k: usize, force: &[DVec3], torque: &[DVec3]) -> (DVec3, DVec3) {
-        let near = |p: usize| lanes::bit(&self.held, p);
-        let mut f = DVec3::ZERO;
-        let mut t = DVec3::ZERO;
-        // First the pairs where `k` is `j`: they come first in pair order. The force on `j` is
-        // the opposite of the pair's; `f − F` is `f + (−F)` to the bit.
-        let (a, b) = (
-            self.second_start[k] as usize,
-            self.second_start[k + 1] as usize,
-        );
-        for &p in &self.second[a..b] {
-            let p = p as usize;
-            if near(p) {
-                f -= force[p];
-                t += torque[2 * p + 1];
-            }
-        }
-        // Then its pairs as `i`: one run of the list.
-        for p in self.first_start[k] as usize..self.first_start[k + 1] as usize {
-            if near(p) {
-                f += force[p];
-                t += torque[2 * p];
-            }
-        }
-        (f, t)
     }
 
     /// Pair indices touching particle `k` in pair order, with `true` where `k` is the pair's

@@ -94,6 +94,17 @@ impl ParticleSet {
     /// about one mean diameter: particles close in space end up close in memory, so the pair
     /// and gather stages read particle data from nearby cache lines. Ties keep index order.
     pub fn spatial_order(&self) -> Vec<usize> {
+        self.spatial_order_split(0, 0.0)
+    }
+
+    /// [`ParticleSet::spatial_order`] in two halves: the first `split` particles are those
+    /// lowest along the sample's longest side, the others follow, each half along its own
+    /// Morton curve. The particles of each half within `reach` (m) of the other half along
+    /// that side come next to the split, so that the two threads of a step, each with a half,
+    /// read and write each other's particles in one run of cache lines either side of it
+    /// instead of in lines spread over the other's whole share. Ties keep index order; a
+    /// `split` of 0 or past the last particle gives the plain Morton order.
+    pub fn spatial_order_split(&self, split: usize, reach: f64) -> Vec<usize> {
         let n = self.len();
         if n == 0 {
             return Vec::new();
@@ -102,6 +113,10 @@ impl ParticleSet {
             .pos
             .iter()
             .fold(DVec3::splat(f64::INFINITY), |a, &x| a.min(x));
+        let hi = self
+            .pos
+            .iter()
+            .fold(DVec3::splat(f64::NEG_INFINITY), |a, &x| a.max(x));
         let cell = 2.0 * self.radius.iter().sum::<f64>() / n as f64;
         let spread = |v: u64| {
             // The low 21 bits of `v`, two zero bits between each.
@@ -118,9 +133,39 @@ impl ParticleSet {
                 .min(DVec3::splat(2_097_151.0));
             spread(c.x as u64) | spread(c.y as u64) << 1 | spread(c.z as u64) << 2
         };
-        let mut order: Vec<(u64, usize)> = self.pos.iter().map(|&x| key(x)).zip(0..n).collect();
+        // Per particle: its group (far side of the first half, near side, near side of the
+        // second half, far side), then its place on the curve.
+        let mut group = vec![0u8; n];
+        if split > 0 && split < n {
+            let extent = hi - lo;
+            let axis = if extent.x >= extent.y && extent.x >= extent.z {
+                0
+            } else if extent.y >= extent.z {
+                1
+            } else {
+                2
+            };
+            let along = |k: usize| self.pos[k][axis];
+            let by_side = |a: &usize, b: &usize| along(*a).total_cmp(&along(*b)).then(a.cmp(b));
+            let mut side: Vec<usize> = (0..n).collect();
+            side.select_nth_unstable_by(split, by_side);
+            let top_of_first = side[..split]
+                .iter()
+                .map(|&k| along(k))
+                .fold(f64::NEG_INFINITY, f64::max);
+            let bottom_of_second = along(side[split]);
+            for (rank, &k) in side.iter().enumerate() {
+                group[k] = if rank < split {
+                    (along(k) > bottom_of_second - reach) as u8
+                } else {
+                    3 - (along(k) < top_of_first + reach) as u8
+                };
+            }
+        }
+        let mut order: Vec<(u8, u64, usize)> =
+            (0..n).map(|k| (group[k], key(self.pos[k]), k)).collect();
         order.sort_unstable();
-        order.into_iter().map(|(_, k)| k).collect()
+        order.into_iter().map(|(_, _, k)| k).collect()
     }
 
     /// Sets each particle's inertial mass to `max(m, m_min)` where `m_min` is the mass a sphere
@@ -188,6 +233,35 @@ mod tests {
         assert_eq!(p.inertial_mass[0], p.mass[0]);
         assert!((p.inertial_mass[1] - sphere_volume(0.5)).abs() < 1e-15);
         assert!((p.mass[1] - sphere_volume(0.1)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn split_order_puts_the_halves_apart_and_their_facing_layers_next_to_the_split() {
+        // A 12 × 3 × 2 block of unit cells, longest along x, pushed in a scrambled order.
+        let mut p = ParticleSet::default();
+        for k in 0..72 {
+            let k = (k * 29) % 72;
+            let c = DVec3::new((k % 12) as f64, (k / 12 % 3) as f64, (k / 36) as f64);
+            p.push(c, 0.5, 1.0);
+        }
+        let split = 30;
+        let order = p.spatial_order_split(split, 2.5);
+        let mut seen = order.clone();
+        seen.sort_unstable();
+        assert_eq!(seen, (0..72).collect::<Vec<_>>(), "a permutation");
+        let x: Vec<f64> = order.iter().map(|&k| p.pos[k].x).collect();
+        // The first 30 are the lowest in x: columns 0–4 whole (30 cells).
+        assert!(x[..split].iter().all(|&v| v <= 4.0));
+        assert!(x[split..].iter().all(|&v| v >= 5.0));
+        // Within 2.5 of the other half: columns 3 and 4 below, 5 and 6 above, next to the
+        // split; the far columns on the outside.
+        assert!(x[..18].iter().all(|&v| v <= 2.0), "{x:?}");
+        assert!(x[18..split].iter().all(|&v| v >= 3.0), "{x:?}");
+        assert!(x[split..split + 12].iter().all(|&v| v <= 6.0), "{x:?}");
+        assert!(x[split + 12..].iter().all(|&v| v >= 7.0), "{x:?}");
+        // No split: the plain curve.
+        assert_eq!(p.spatial_order_split(0, 1.5), p.spatial_order());
+        assert_eq!(p.spatial_order_split(72, 1.5), p.spatial_order());
     }
 
     #[test]

@@ -26,8 +26,8 @@ struct Claims<T> {
 unsafe impl<T: Send> Sync for Claims<T> {}
 
 impl<T> Claims<T> {
-    fn new(items: Vec<T>, shares: usize) -> Self {
-        let bounds = share_bounds(items.len(), shares);
+    /// Claims of `items` in the shares `bounds[s]..bounds[s + 1]`.
+    fn new(items: Vec<T>, bounds: &[usize]) -> Self {
         let shares = bounds
             .windows(2)
             .map(|w| AtomicU64::new(w[0] as u64 | ((w[1] as u64) << 32)))
@@ -75,6 +75,12 @@ pub fn share_bounds(n: usize, shares: usize) -> Vec<usize> {
     (0..=shares).map(|s| s * n / shares.max(1)).collect()
 }
 
+/// The first of `n` items in chunks of `chunk` that falls in the second of two threads'
+/// shares of the chunks ([`share_bounds`]); `n` when there is no second share.
+pub fn second_half(n: usize, chunk: usize) -> usize {
+    (share_bounds(n.div_ceil(chunk), 2)[1] * chunk).min(n)
+}
+
 /// Runs `f(k, item)` for every item `k` on the current rayon pool: with `T` threads, thread
 /// `t` takes the items of the `t`-th of `T` equal contiguous shares ([`share_bounds`]) first,
 /// from the front, then what is left of the other shares, from their backs. Calls with the
@@ -88,7 +94,27 @@ pub fn for_each_affine<T: Send>(items: Vec<T>, f: impl Fn(usize, T) + Sync) {
 /// thread. Each share's owned items run on one thread, one at a time, in order, and form a
 /// prefix of the share: the items of a share taken by other threads are its last ones.
 pub fn for_each_owned<T: Send>(items: Vec<T>, f: impl Fn(usize, T, bool) + Sync) {
+    let bounds = share_bounds(items.len(), rayon::current_num_threads());
+    for_each_owned_in(items, &bounds, f);
+}
+
+/// [`for_each_owned`] with the shares given: share `s` is `bounds[s]..bounds[s + 1]`, one per
+/// thread of the current rayon pool (`bounds` runs from 0 to the item count, never down).
+///
+/// # Panics
+/// If `bounds` does not have one entry more than the pool has threads, or does not run from 0
+/// to the item count.
+pub fn for_each_owned_in<T: Send>(
+    items: Vec<T>,
+    bounds: &[usize],
+    f: impl Fn(usize, T, bool) + Sync,
+) {
     let threads = rayon::current_num_threads();
+    assert_eq!(bounds.len(), threads + 1, "one share per thread");
+    assert!(
+        bounds.first() == Some(&0) && bounds.last() == Some(&items.len()) && bounds.is_sorted(),
+        "shares from 0 to the item count"
+    );
     if threads == 1 || items.len() < 2 {
         items
             .into_iter()
@@ -96,7 +122,7 @@ pub fn for_each_owned<T: Send>(items: Vec<T>, f: impl Fn(usize, T, bool) + Sync)
             .for_each(|(k, t)| f(k, t, true));
         return;
     }
-    let claims = Claims::new(items, threads);
+    let claims = Claims::new(items, bounds);
     let work = || {
         // Distinct for the threads of the pool, which run every job of the scope below.
         let me = rayon::current_thread_index().unwrap_or(0) % threads;
@@ -148,7 +174,7 @@ mod tests {
 
     #[test]
     fn shares_are_contiguous_and_emptied_from_both_ends() {
-        let c = Claims::new((0..10).collect::<Vec<u32>>(), 3);
+        let c = Claims::new((0..10).collect::<Vec<u32>>(), &share_bounds(10, 3));
         // Shares 0..3, 3..6, 6..10.
         assert_eq!(c.take(1, true), Some((3, 3)));
         assert_eq!(c.take(1, false), Some((5, 5)));

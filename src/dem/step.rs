@@ -4,7 +4,7 @@ use crate::dem::contact::law::{ContactHistory, ContactLaw};
 use crate::dem::contact::{ContactSet, PairTotals};
 use crate::dem::integrator::{kick_drift, local_damping};
 use crate::dem::materials::PairParameters;
-use crate::dem::parallel::{for_each_affine, share_bounds};
+use crate::dem::parallel::{for_each_affine, second_half};
 use crate::dem::particles::{ParticleHandle, ParticleSet};
 use crate::dem::walls::{Wall, WallCandidates, WallContact, WallContacts, wall_contact};
 use crate::math::{DVec3, Sym3};
@@ -464,9 +464,9 @@ impl World {
     /// Reorders the particles along [`ParticleSet::spatial_order`]; the per-particle arrays and
     /// wall contacts follow. The pair list must be rebuilt next (it still holds old indices).
     fn sort_spatially(&mut self) {
-        // The split of the particles' chunks between two threads (`share_bounds`).
+        // Where two threads' shares of the particles meet.
         let n = self.particles.len();
-        let split = (share_bounds(n.div_ceil(PARTICLE_CHUNK), 2)[1] * PARTICLE_CHUNK).min(n);
+        let split = second_half(n, PARTICLE_CHUNK);
         let reach = 2.0 * self.particles.radius_range().1 + self.contacts.skin;
         let order = self.particles.spatial_order_split(split, reach);
         self.particles.permute(&order);

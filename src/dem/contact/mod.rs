@@ -8,7 +8,7 @@ pub mod law;
 
 use crate::dem::materials::ContactModel;
 use crate::dem::materials::PairParameters;
-use crate::dem::parallel::{for_each_affine, for_each_owned, share_bounds};
+use crate::dem::parallel::{for_each_affine, for_each_owned_in, second_half, share_bounds};
 use crate::dem::particles::{ParticleHandle, ParticleSet};
 use crate::dem::step::PARTICLE_CHUNK;
 use crate::math::DVec3;
@@ -17,7 +17,8 @@ pub use lanes::{check_kernel_choice, kernel};
 use law::{ContactForce, ContactHistory, ContactKinematics, ContactLaw};
 use rayon::prelude::*;
 
-/// Pairs per parallel work unit of the force stage; fixed so sums never depend on threads.
+/// Most pairs in a parallel work unit of the force stage ([`chunk_starts`]); fixed so sums
+/// never depend on threads.
 pub const PAIR_CHUNK: usize = 2048;
 
 /// The results of the chunk of pairs a thread evaluates and sums at once that need not be
@@ -119,13 +120,13 @@ impl Sums {
     }
 }
 
-/// How the pair stage runs its chunks: [`for_each_owned`]'s contract, over the shares of
+/// How the pair stage runs its chunks: [`for_each_owned_in`]'s contract, over the shares of
 /// `threads()` threads.
 trait Runner: Sync {
     /// The number of shares.
     fn threads(&self) -> usize;
     /// Runs `f(k, item, owned)` for every item, as [`for_each_owned`] does.
-    fn run<T: Send>(&self, items: Vec<T>, f: impl Fn(usize, T, bool) + Sync);
+    fn run<T: Send>(&self, items: Vec<T>, bounds: &[usize], f: impl Fn(usize, T, bool) + Sync);
 }
 
 /// The threads of the current rayon pool.
@@ -135,8 +136,8 @@ impl Runner for Pool {
     fn threads(&self) -> usize {
         rayon::current_num_threads()
     }
-    fn run<T: Send>(&self, items: Vec<T>, f: impl Fn(usize, T, bool) + Sync) {
-        for_each_owned(items, f);
+    fn run<T: Send>(&self, items: Vec<T>, bounds: &[usize], f: impl Fn(usize, T, bool) + Sync) {
+        for_each_owned_in(items, bounds, f);
     }
 }
 
@@ -482,6 +483,13 @@ pub struct ContactSet {
     #[serde(skip)]
     results_stale: bool,
     totals: Vec<PairTotals>,
+    /// Where each chunk of pairs of the pair stage begins, and one past the last pair
+    /// ([`chunk_starts`]; made again with the list, so not saved).
+    #[serde(skip)]
+    chunk_start: Vec<u32>,
+    /// The rebuild, pair count and particle count that `chunk_start` was made for.
+    #[serde(skip)]
+    chunks_for: Option<(u64, usize, usize)>,
     /// [`lanes::Chunk::held`]'s bits, all pairs: set at a rebuild, then the overlapping pairs
     /// of the last stage (derived, so not saved: a list read from a checkpoint starts all set).
     #[serde(skip)]
@@ -697,7 +705,7 @@ impl ContactSet {
 
         self.index_checked = Some(np);
         self.reference_pos = particles.pos.clone();
-        self.totals = vec![PairTotals::default(); np.div_ceil(PAIR_CHUNK)];
+        self.make_chunks(particles.len());
         self.held = vec![u8::MAX; np.div_ceil(8)];
         self.rebuilds += 1;
     }
@@ -711,8 +719,8 @@ impl ContactSet {
     /// for `threads` threads (see [`ContactSet::boundary`]).
     fn mark_boundary(&mut self, n: usize, threads: usize) {
         self.boundary_list.clear();
-        let bounds = share_bounds(self.len().div_ceil(PAIR_CHUNK), threads);
-        let share = |pair: u32| bounds[1..].partition_point(|&e| e <= pair as usize / PAIR_CHUNK);
+        let bounds = self.pair_shares(n, threads);
+        let share = |pair: u32| bounds[1..].partition_point(|&e| e <= pair as usize);
         if threads > 1 && !self.is_empty() {
             for k in 0..n {
                 let (s0, s1) = (
@@ -785,6 +793,42 @@ impl ContactSet {
             .map(|st| vec![[DVec3::ZERO; 2]; *st.last().expect("starts at 0") as usize])
             .collect();
         self.boundary_for = Some((threads, self.rebuilds, n));
+    }
+
+    /// Cuts the list into the pair stage's chunks ([`chunk_starts`]) for `n` particles, with a
+    /// slot of totals each.
+    fn make_chunks(&mut self, n: usize) {
+        self.chunk_start = chunk_starts(&self.first_start, n, self.len());
+        let chunks = self.chunk_start.len() - 1;
+        self.totals = vec![PairTotals::default(); chunks];
+        self.chunks_for = Some((self.rebuilds, self.len(), n));
+    }
+
+    /// The first chunk of each of `threads` threads' shares of the pair chunks, and the chunk
+    /// count: the chunk where the pairs of the first particle of the thread's share of the
+    /// particle chunks ([`share_bounds`]) begin (rounded down to a chunk, where that is not the
+    /// start of one), so that each thread evaluates the pairs of its own particles.
+    fn chunk_shares(&self, n: usize, threads: usize) -> Vec<usize> {
+        let chunks = self.chunk_start.len().saturating_sub(1);
+        if self.is_empty() {
+            return share_bounds(chunks, threads);
+        }
+        share_bounds(n.div_ceil(PARTICLE_CHUNK), threads)
+            .into_iter()
+            .map(|c| {
+                let first_pair = self.first_start[(c * PARTICLE_CHUNK).min(n)];
+                (self.chunk_start.partition_point(|&s| s <= first_pair) - 1).min(chunks)
+            })
+            .collect()
+    }
+
+    /// [`ContactSet::chunk_shares`] as the first pair of each share, and the pair count.
+    fn pair_shares(&self, n: usize, threads: usize) -> Vec<usize> {
+        let bounds = self.chunk_shares(n, threads);
+        bounds
+            .iter()
+            .map(|&c| self.chunk_start.get(c).map_or(0, |&s| s as usize))
+            .collect()
     }
 
     /// True when the pair list is too large to stay in the cache between the stages of a step
@@ -904,6 +948,10 @@ impl ContactSet {
             self.torque = bytemuck::zeroed_vec(2 * np);
         }
         let threads = runner.threads();
+        if self.chunks_for != Some((self.rebuilds, np, p.len())) {
+            // A list read from a checkpoint, which does not keep them.
+            self.make_chunks(p.len());
+        }
         if self.boundary_for != Some((threads, self.rebuilds, p.len())) {
             self.mark_boundary(p.len(), threads);
         }
@@ -938,22 +986,23 @@ impl ContactSet {
         }
         self.results_stale |= sums_only;
         // Each chunk's reference overlaps, as disjoint mutable slices.
+        let bounds = self.chunk_shares(p.len(), threads);
+        let starts = &self.chunk_start;
         let mut refs: Vec<&mut [Reference]> = Vec::with_capacity(self.totals.len());
         let mut rest = self.references.as_mut_slice();
         for c in 0..self.totals.len() {
-            let end = ((c + 1) * PAIR_CHUNK) as u32;
+            let end = starts[c + 1];
             let at = rest.partition_point(|r| r.pair < end);
             let (head, tail) = std::mem::take(&mut rest).split_at_mut(at);
             refs.push(head);
             rest = tail;
         }
         let rolling: Vec<&mut [DVec3]> = if with_rolling {
-            self.rolling.chunks_mut(PAIR_CHUNK).collect()
+            chunked(&mut self.rolling, starts, |p| p)
         } else {
             (0..self.totals.len()).map(|_| Default::default()).collect()
         };
         let (pi, pj, boundary) = (&self.i, &self.j, &self.boundary);
-        let bounds = share_bounds(self.totals.len(), threads);
         let share_of = |c: usize| bounds[1..].partition_point(|&e| e <= c);
         let outboxes: Vec<Outbox> = self
             .outbox
@@ -972,24 +1021,24 @@ impl ContactSet {
         let mut taken = vec![false; self.totals.len()];
         // Pairs are in the order of their first particle, so the threads' shares of the pair
         // chunks follow their shares of the particles in the other stages.
-        let chunks: Vec<_> = self
-            .spring
-            .chunks_mut(PAIR_CHUNK)
-            .zip(self.force.chunks_mut(PAIR_CHUNK))
-            .zip(self.torque.chunks_mut(2 * PAIR_CHUNK))
-            .zip(self.normal_force.chunks_mut(PAIR_CHUNK))
+        let chunks: Vec<_> = chunked(&mut self.spring, starts, |p| p)
+            .into_iter()
+            .zip(chunked(&mut self.force, starts, |p| p))
+            .zip(chunked(&mut self.torque, starts, |p| 2 * p))
+            .zip(chunked(&mut self.normal_force, starts, |p| p))
             .zip(self.totals.iter_mut())
             .zip(refs)
             .zip(rolling)
-            .zip(self.held.chunks_mut(PAIR_CHUNK / 8))
+            .zip(chunked(&mut self.held, starts, |p| p / 8))
             .zip(taken.iter_mut())
             .collect();
         runner.run(
             chunks,
+            &bounds,
             |c,
              ((((((((spring, force), stored), fnm), tot), refs), rolling), held), taken),
              owned| {
-                let base = c * PAIR_CHUNK;
+                let base = starts[c] as usize;
                 let n = spring.len();
                 // The chunk's own thread sums its results as it goes, so their torques need
                 // only a scratch row (and their forces too, when only sums are kept); another
@@ -1058,7 +1107,7 @@ impl ContactSet {
         // The chunks other threads took, in order: the last of their shares (all of it where
         // its first was taken, and then its outbox is cleared first).
         for c in (0..taken.len()).filter(|&c| taken[c]) {
-            let (a, b) = (c * PAIR_CHUNK, ((c + 1) * PAIR_CHUNK).min(np));
+            let (a, b) = (starts[c] as usize, starts[c + 1] as usize);
             let s = share_of(c);
             let out = &outboxes[s];
             // SAFETY: the stage is over; this thread alone adds to the sums and outboxes.
@@ -1169,6 +1218,49 @@ impl ContactSet {
             .map(|&p| (p as usize, true))
             .chain((c..d).map(|p| (p, false)))
     }
+}
+
+/// Where the pair stage's chunks of a list of `np` pairs sorted by `(i, j)` begin, and `np`
+/// last: every [`PAIR_CHUNK`] pairs from the first, and again from the first pair of the
+/// particle where two threads' shares of the `n` particles meet ([`second_half`]; rounded down
+/// to a multiple of 8, a whole byte of [`lanes::Chunk::held`]). The two threads' shares of the
+/// pair chunks then hold the pairs of their own particles (but for the few of the last
+/// particle before the cut), on any number of threads the chunks are the same. `first_start` is
+/// the list's start per first particle (length `n + 1`, or empty for an empty list).
+fn chunk_starts(first_start: &[u32], n: usize, np: usize) -> Vec<u32> {
+    let cut = first_start
+        .get(second_half(n, PARTICLE_CHUNK))
+        .map_or(0, |&p| p as usize)
+        & !7;
+    let cut = cut.min(np);
+    (0..cut)
+        .step_by(PAIR_CHUNK)
+        .chain((cut..np).step_by(PAIR_CHUNK))
+        .chain([np])
+        .map(|p| p as u32)
+        .collect()
+}
+
+/// `v`, whose entry `at(p)` is that of pair `p` (`at(p) = 2p` for two per pair, `p / 8` for a
+/// bit), cut into the chunks that begin at `starts` ([`chunk_starts`]): the last takes the rest.
+fn chunked<'a, T>(
+    mut v: &'a mut [T],
+    starts: &[u32],
+    at: impl Fn(usize) -> usize,
+) -> Vec<&'a mut [T]> {
+    let chunks = starts.len().saturating_sub(1);
+    let mut out = Vec::with_capacity(chunks);
+    for c in 0..chunks {
+        let len = if c + 1 == chunks {
+            v.len()
+        } else {
+            at(starts[c + 1] as usize) - at(starts[c] as usize)
+        };
+        let (head, tail) = std::mem::take(&mut v).split_at_mut(len);
+        out.push(head);
+        v = tail;
+    }
+    out
 }
 
 /// The index of a pair list sorted by `(i, j)`, `i < j < n`: per particle the start of its
@@ -1377,8 +1469,8 @@ mod tests {
         fn threads(&self) -> usize {
             self.threads
         }
-        fn run<T: Send>(&self, items: Vec<T>, f: impl Fn(usize, T, bool) + Sync) {
-            let bounds = share_bounds(items.len(), self.threads);
+        fn run<T: Send>(&self, items: Vec<T>, bounds: &[usize], f: impl Fn(usize, T, bool) + Sync) {
+            assert_eq!(bounds.len(), self.threads + 1, "one share per thread");
             let mut items: Vec<Option<T>> = items.into_iter().map(Some).collect();
             let cut = |w: &[usize]| w[1].saturating_sub(self.taken).max(w[0]);
             for w in bounds.windows(2) {
@@ -1393,6 +1485,44 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The pair chunks are at most [`PAIR_CHUNK`] long and begin on whole bytes of the `held`
+    /// bits; on two threads each thread's share of them holds the pairs of its own share of
+    /// the particles, but for fewer than 8 of the last particle before the split.
+    #[test]
+    fn two_threads_shares_of_the_pairs_follow_their_shares_of_the_particles() {
+        // A 12 × 12 × 12 block of overlapping grains, 1,728 particles in 4 particle chunks.
+        let mut p = ParticleSet::default();
+        for k in 0..1728 {
+            let c = DVec3::new((k % 12) as f64, (k / 12 % 12) as f64, (k / 144) as f64);
+            p.push(c * 1.9e-3, 1e-3, 2650.0);
+        }
+        let mut c = ContactSet::new(2e-4);
+        c.rebuild(&p, &p.id);
+        let (n, np) = (p.len(), c.len());
+        let starts = &c.chunk_start;
+        assert_eq!((starts[0], *starts.last().unwrap()), (0, np as u32));
+        assert!(
+            starts
+                .windows(2)
+                .all(|w| w[0] < w[1] && w[1] - w[0] <= PAIR_CHUNK as u32)
+        );
+        assert!(starts[..starts.len() - 1].iter().all(|&s| s % 8 == 0));
+        assert_eq!(c.totals.len(), starts.len() - 1);
+        let split = second_half(n, PARTICLE_CHUNK);
+        assert_eq!(split, 1024);
+        let bounds = c.pair_shares(n, 2);
+        assert_eq!((bounds[0], bounds[2]), (0, np));
+        let first_of_second = c.first_start[split] as usize;
+        assert!(bounds[1] <= first_of_second && first_of_second < bounds[1] + 8);
+        assert!(c.i[..bounds[1]].iter().all(|&i| (i as usize) < split));
+        assert!(c.i[first_of_second..].iter().all(|&i| i as usize >= split));
+        // A whole number of chunks each side, the chunk bounds being the same on any threads.
+        let chunk_bounds = c.chunk_shares(n, 2);
+        assert_eq!(starts[chunk_bounds[1]] as usize, bounds[1]);
+        assert_eq!(chunk_bounds[2], starts.len() - 1);
+        assert_eq!(c.chunk_shares(n, 1), vec![0, starts.len() - 1]);
     }
 
     /// A rebuild hands every surviving pair the history it had, found by the two particles'

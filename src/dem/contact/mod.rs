@@ -8,7 +8,7 @@ pub mod law;
 
 use crate::dem::materials::ContactModel;
 use crate::dem::materials::PairParameters;
-use crate::dem::parallel::{for_each_affine, for_each_owned_in, second_half, share_bounds};
+use crate::dem::parallel::{for_each_affine, for_each_owned_in, share_bounds};
 use crate::dem::particles::{ParticleHandle, ParticleSet};
 use crate::dem::step::PARTICLE_CHUNK;
 use crate::math::DVec3;
@@ -487,9 +487,9 @@ pub struct ContactSet {
     /// ([`chunk_starts`]; made again with the list, so not saved).
     #[serde(skip)]
     chunk_start: Vec<u32>,
-    /// The rebuild, pair count and particle count that `chunk_start` was made for.
+    /// The rebuild and pair count that `chunk_start` was made for.
     #[serde(skip)]
-    chunks_for: Option<(u64, usize, usize)>,
+    chunks_for: Option<(u64, usize)>,
     /// [`lanes::Chunk::held`]'s bits, all pairs: set at a rebuild, then the overlapping pairs
     /// of the last stage (derived, so not saved: a list read from a checkpoint starts all set).
     #[serde(skip)]
@@ -705,7 +705,7 @@ impl ContactSet {
 
         self.index_checked = Some(np);
         self.reference_pos = particles.pos.clone();
-        self.make_chunks(particles.len());
+        self.make_chunks();
         self.held = vec![u8::MAX; np.div_ceil(8)];
         self.rebuilds += 1;
     }
@@ -719,7 +719,7 @@ impl ContactSet {
     /// for `threads` threads (see [`ContactSet::boundary`]).
     fn mark_boundary(&mut self, n: usize, threads: usize) {
         self.boundary_list.clear();
-        let bounds = self.pair_shares(n, threads);
+        let bounds = self.pair_shares(threads);
         let share = |pair: u32| bounds[1..].partition_point(|&e| e <= pair as usize);
         if threads > 1 && !self.is_empty() {
             for k in 0..n {
@@ -795,36 +795,33 @@ impl ContactSet {
         self.boundary_for = Some((threads, self.rebuilds, n));
     }
 
-    /// Cuts the list into the pair stage's chunks ([`chunk_starts`]) for `n` particles, with a
-    /// slot of totals each.
-    fn make_chunks(&mut self, n: usize) {
-        self.chunk_start = chunk_starts(&self.first_start, n, self.len());
+    /// Cuts the list into the pair stage's chunks ([`chunk_starts`]), with a slot of totals
+    /// each.
+    fn make_chunks(&mut self) {
+        self.chunk_start = chunk_starts(self.len());
         let chunks = self.chunk_start.len() - 1;
         self.totals = vec![PairTotals::default(); chunks];
-        self.chunks_for = Some((self.rebuilds, self.len(), n));
+        self.chunks_for = Some((self.rebuilds, self.len()));
     }
 
     /// The first chunk of each of `threads` threads' shares of the pair chunks, and the chunk
-    /// count: the chunk where the pairs of the first particle of the thread's share of the
-    /// particle chunks ([`share_bounds`]) begin (rounded down to a chunk, where that is not the
-    /// start of one), so that each thread evaluates the pairs of its own particles.
-    fn chunk_shares(&self, n: usize, threads: usize) -> Vec<usize> {
+    /// count: the chunk that holds the share's first pair when the pairs are shared out
+    /// equally ([`share_bounds`]), so that on two threads each has half the pairs
+    /// ([`chunk_starts`]).
+    fn chunk_shares(&self, threads: usize) -> Vec<usize> {
         let chunks = self.chunk_start.len().saturating_sub(1);
-        if self.is_empty() {
-            return share_bounds(chunks, threads);
-        }
-        share_bounds(n.div_ceil(PARTICLE_CHUNK), threads)
+        share_bounds(self.len(), threads)
             .into_iter()
-            .map(|c| {
-                let first_pair = self.first_start[(c * PARTICLE_CHUNK).min(n)];
-                (self.chunk_start.partition_point(|&s| s <= first_pair) - 1).min(chunks)
+            .map(|first| {
+                let at = self.chunk_start.partition_point(|&s| s as usize <= first);
+                at.saturating_sub(1).min(chunks)
             })
             .collect()
     }
 
     /// [`ContactSet::chunk_shares`] as the first pair of each share, and the pair count.
-    fn pair_shares(&self, n: usize, threads: usize) -> Vec<usize> {
-        let bounds = self.chunk_shares(n, threads);
+    fn pair_shares(&self, threads: usize) -> Vec<usize> {
+        let bounds = self.chunk_shares(threads);
         bounds
             .iter()
             .map(|&c| self.chunk_start.get(c).map_or(0, |&s| s as usize))
@@ -948,9 +945,9 @@ impl ContactSet {
             self.torque = bytemuck::zeroed_vec(2 * np);
         }
         let threads = runner.threads();
-        if self.chunks_for != Some((self.rebuilds, np, p.len())) {
+        if self.chunks_for != Some((self.rebuilds, np)) {
             // A list read from a checkpoint, which does not keep them.
-            self.make_chunks(p.len());
+            self.make_chunks();
         }
         if self.boundary_for != Some((threads, self.rebuilds, p.len())) {
             self.mark_boundary(p.len(), threads);
@@ -986,7 +983,7 @@ impl ContactSet {
         }
         self.results_stale |= sums_only;
         // Each chunk's reference overlaps, as disjoint mutable slices.
-        let bounds = self.chunk_shares(p.len(), threads);
+        let bounds = self.chunk_shares(threads);
         let starts = &self.chunk_start;
         let mut refs: Vec<&mut [Reference]> = Vec::with_capacity(self.totals.len());
         let mut rest = self.references.as_mut_slice();
@@ -1020,7 +1017,7 @@ impl ContactSet {
             .collect();
         let mut taken = vec![false; self.totals.len()];
         // Pairs are in the order of their first particle, so the threads' shares of the pair
-        // chunks follow their shares of the particles in the other stages.
+        // chunks nearly follow their shares of the particles in the other stages.
         let chunks: Vec<_> = chunked(&mut self.spring, starts, |p| p)
             .into_iter()
             .zip(chunked(&mut self.force, starts, |p| p))
@@ -1220,19 +1217,14 @@ impl ContactSet {
     }
 }
 
-/// Where the pair stage's chunks of a list of `np` pairs sorted by `(i, j)` begin, and `np`
-/// last: every [`PAIR_CHUNK`] pairs from the first, and again from the first pair of the
-/// particle where two threads' shares of the `n` particles meet ([`second_half`]; rounded down
-/// to a multiple of 8, a whole byte of [`lanes::Chunk::held`]). The two threads' shares of the
-/// pair chunks then hold the pairs of their own particles (but for the few of the last
-/// particle before the cut), on any number of threads the chunks are the same. `first_start` is
-/// the list's start per first particle (length `n + 1`, or empty for an empty list).
-fn chunk_starts(first_start: &[u32], n: usize, np: usize) -> Vec<u32> {
-    let cut = first_start
-        .get(second_half(n, PARTICLE_CHUNK))
-        .map_or(0, |&p| p as usize)
-        & !7;
-    let cut = cut.min(np);
+/// Where the pair stage's chunks of a list of `np` pairs begin, and `np` last: every
+/// [`PAIR_CHUNK`] pairs from the first, and again from the middle pair (rounded down to a
+/// multiple of 8, a whole byte of [`lanes::Chunk::held`]), so that two threads' shares of the
+/// chunks hold the same number of pairs, to 8. A share holding half a chunk more than the
+/// other left one thread waiting for the other, or taking the other's last chunk, whose
+/// results are then summed after the stage. The chunks are the same on any number of threads.
+fn chunk_starts(np: usize) -> Vec<u32> {
+    let cut = (np / 2) & !7;
     (0..cut)
         .step_by(PAIR_CHUNK)
         .chain((cut..np).step_by(PAIR_CHUNK))
@@ -1488,11 +1480,11 @@ mod tests {
     }
 
     /// The pair chunks are at most [`PAIR_CHUNK`] long and begin on whole bytes of the `held`
-    /// bits; on two threads each thread's share of them holds the pairs of its own share of
-    /// the particles, but for fewer than 8 of the last particle before the split.
+    /// bits; two threads' shares of them hold half the pairs each, to 8, and the other
+    /// thread counts' shares are whole chunks from the same cut.
     #[test]
-    fn two_threads_shares_of_the_pairs_follow_their_shares_of_the_particles() {
-        // A 12 × 12 × 12 block of overlapping grains, 1,728 particles in 4 particle chunks.
+    fn two_threads_share_the_pairs_equally_in_whole_chunks() {
+        // A 12 × 12 × 12 block of overlapping grains.
         let mut p = ParticleSet::default();
         for k in 0..1728 {
             let c = DVec3::new((k % 12) as f64, (k / 12 % 12) as f64, (k / 144) as f64);
@@ -1500,7 +1492,8 @@ mod tests {
         }
         let mut c = ContactSet::new(2e-4);
         c.rebuild(&p, &p.id);
-        let (n, np) = (p.len(), c.len());
+        let np = c.len();
+        assert!(np > 2 * PAIR_CHUNK, "{np} pairs");
         let starts = &c.chunk_start;
         assert_eq!((starts[0], *starts.last().unwrap()), (0, np as u32));
         assert!(
@@ -1510,19 +1503,22 @@ mod tests {
         );
         assert!(starts[..starts.len() - 1].iter().all(|&s| s % 8 == 0));
         assert_eq!(c.totals.len(), starts.len() - 1);
-        let split = second_half(n, PARTICLE_CHUNK);
-        assert_eq!(split, 1024);
-        let bounds = c.pair_shares(n, 2);
+        let chunks = starts.len() - 1;
+        let bounds = c.pair_shares(2);
         assert_eq!((bounds[0], bounds[2]), (0, np));
-        let first_of_second = c.first_start[split] as usize;
-        assert!(bounds[1] <= first_of_second && first_of_second < bounds[1] + 8);
-        assert!(c.i[..bounds[1]].iter().all(|&i| (i as usize) < split));
-        assert!(c.i[first_of_second..].iter().all(|&i| i as usize >= split));
-        // A whole number of chunks each side, the chunk bounds being the same on any threads.
-        let chunk_bounds = c.chunk_shares(n, 2);
+        assert!(
+            bounds[1] <= np / 2 && np / 2 < bounds[1] + 8,
+            "{bounds:?} of {np}"
+        );
+        let chunk_bounds = c.chunk_shares(2);
         assert_eq!(starts[chunk_bounds[1]] as usize, bounds[1]);
-        assert_eq!(chunk_bounds[2], starts.len() - 1);
-        assert_eq!(c.chunk_shares(n, 1), vec![0, starts.len() - 1]);
+        assert_eq!(chunk_bounds[2], chunks);
+        assert_eq!(c.chunk_shares(1), vec![0, chunks]);
+        for threads in [3, 4, 7] {
+            let b = c.chunk_shares(threads);
+            assert_eq!((b[0], b[threads]), (0, chunks), "{threads} threads");
+            assert!(b.is_sorted(), "{threads} threads: {b:?}");
+        }
     }
 
     /// A rebuild hands every surviving pair the history it had, found by the two particles'

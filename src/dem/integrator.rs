@@ -8,10 +8,12 @@ use crate::dem::step::PARTICLE_CHUNK;
 use crate::math::DVec3;
 use rayon::prelude::*;
 
-/// First half of velocity Verlet: `v += a dt/2`, `ω += α dt/2`, `x += v dt`.
+/// First half of velocity Verlet: `v += a dt/2`, `ω += α dt/2`, `x += v dt`. Then clears
+/// `force` and `torque` to `+0`, the start of the pair stage's sums
+/// ([`crate::dem::contact::ContactSet::compute_forces_zeroed`]): the lines are at hand here.
 ///
 /// In chunks of [`PARTICLE_CHUNK`] particles, shared out over the threads as the gather's are.
-pub fn kick_drift(p: &mut ParticleSet, force: &[DVec3], torque: &[DVec3], dt: f64) {
+pub fn kick_drift(p: &mut ParticleSet, force: &mut [DVec3], torque: &mut [DVec3], dt: f64) {
     let h = 0.5 * dt;
     let c = PARTICLE_CHUNK;
     let chunks: Vec<_> = p
@@ -19,7 +21,7 @@ pub fn kick_drift(p: &mut ParticleSet, force: &[DVec3], torque: &[DVec3], dt: f6
         .chunks_mut(c)
         .zip(p.vel.chunks_mut(c))
         .zip(p.omega.chunks_mut(c))
-        .zip(force.chunks(c).zip(torque.chunks(c)))
+        .zip(force.chunks_mut(c).zip(torque.chunks_mut(c)))
         .zip(p.inertial_mass.chunks(c).zip(p.inertia.chunks(c)))
         .collect();
     for_each_affine(chunks, |_, ((((x, v), w), (f, t)), (m, i))| {
@@ -28,6 +30,8 @@ pub fn kick_drift(p: &mut ParticleSet, force: &[DVec3], torque: &[DVec3], dt: f6
             w[k] += t[k] * (h / i[k]);
             x[k] += v[k] * dt;
         }
+        f.fill(DVec3::ZERO);
+        t.fill(DVec3::ZERO);
     });
 }
 

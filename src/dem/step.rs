@@ -318,9 +318,10 @@ pub struct World {
     pub solver: SolverParameters,
     /// Particle–wall contacts (sparse: only touching pairs are stored).
     pub wall_contacts: WallContacts,
-    /// Net force on each particle (after local damping), N.
+    /// Net force on each particle (after local damping), N; within a step, from the kick to
+    /// the gather, the sums of its pair forces.
     pub force: Vec<DVec3>,
-    /// Net torque on each particle, N m.
+    /// Net torque on each particle, N m (within a step, as `force`).
     pub torque: Vec<DVec3>,
     /// Steps taken.
     pub step: u64,
@@ -399,7 +400,7 @@ impl World {
         let dt = self.solver.dt;
         let t0 = Instant::now();
         let old_wall_force = self.last.wall_force;
-        kick_drift(&mut self.particles, &self.force, &self.torque, dt);
+        kick_drift(&mut self.particles, &mut self.force, &mut self.torque, dt);
         for w in &mut self.walls {
             w.advance(dt);
         }
@@ -508,7 +509,8 @@ impl World {
 
     fn compute_pair_forces(&mut self, dt: f64) {
         let cap = self.reference_force_cap();
-        self.last.pairs = self.contacts.compute_forces(
+        // The kick cleared the sums.
+        self.last.pairs = self.contacts.compute_forces_zeroed(
             &self.particles,
             &self.pair_params,
             dt,

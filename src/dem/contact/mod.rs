@@ -885,6 +885,38 @@ impl ContactSet {
         force_sums: &mut [DVec3],
         torque_sums: &mut [DVec3],
     ) -> PairTotals {
+        // Cleared on the threads that wrote them last (in the gather), as each will add to
+        // about the same particles: from a single thread, half the lines would change cores.
+        let cleared: Vec<_> = force_sums
+            .chunks_mut(PARTICLE_CHUNK)
+            .zip(torque_sums.chunks_mut(PARTICLE_CHUNK))
+            .collect();
+        for_each_affine(cleared, |_, (f, t)| {
+            f.fill(DVec3::ZERO);
+            t.fill(DVec3::ZERO);
+        });
+        self.compute_forces_zeroed(p, params, dt, reference_force_cap, force_sums, torque_sums)
+    }
+
+    /// [`ContactSet::compute_forces`] into sums that hold `+0` already: a step's first half
+    /// kick clears them as it reads the last step's net forces, which saves the stage a pass
+    /// over them (and the threads a start and a wait).
+    pub fn compute_forces_zeroed(
+        &mut self,
+        p: &ParticleSet,
+        params: &PairParameters,
+        dt: f64,
+        reference_force_cap: f64,
+        force_sums: &mut [DVec3],
+        torque_sums: &mut [DVec3],
+    ) -> PairTotals {
+        debug_assert!(
+            force_sums
+                .iter()
+                .chain(&*torque_sums)
+                .all(|f| *f == DVec3::ZERO),
+            "sums cleared before the pair stage"
+        );
         self.compute_forces_by(
             &Pool,
             p,
@@ -896,7 +928,7 @@ impl ContactSet {
         )
     }
 
-    /// [`ContactSet::compute_forces`] with the chunks run by `runner`.
+    /// [`ContactSet::compute_forces_zeroed`] with the chunks run by `runner`.
     #[allow(clippy::too_many_arguments)]
     fn compute_forces_by(
         &mut self,
@@ -957,16 +989,6 @@ impl ContactSet {
             self.is_empty() || self.first_start.len() == p.len() + 1,
             "a pair list made for another particle set"
         );
-        // Cleared on the threads that wrote them last (in the gather), as each will add to
-        // about the same particles: from a single thread, half the lines would change cores.
-        let cleared: Vec<_> = force_sums
-            .chunks_mut(PARTICLE_CHUNK)
-            .zip(torque_sums.chunks_mut(PARTICLE_CHUNK))
-            .collect();
-        for_each_affine(cleared, |_, (f, t)| {
-            f.fill(DVec3::ZERO);
-            t.fill(DVec3::ZERO);
-        });
         let sums = Sums::new(force_sums, torque_sums);
         let prefetch = self.out_of_cache();
         let sums_only = self.sums_only;
@@ -1665,8 +1687,8 @@ mod tests {
             let mut results = Vec::new();
             for (&(r, sums_only), c) in runs.iter().zip(&mut sets) {
                 c.sums_only = sums_only && step + 1 < steps;
-                // What the sums held before must not matter.
-                let (mut f, mut t) = (vec![DVec3::X; n], vec![DVec3::Y; n]);
+                // The sums start at +0, as the kick leaves them.
+                let (mut f, mut t) = (vec![DVec3::ZERO; n], vec![DVec3::ZERO; n]);
                 c.compute_forces_by(r, &p, &params, 1e-7, 0.0, &mut f, &mut t);
                 let chunks = f
                     .chunks_mut(PARTICLE_CHUNK)
@@ -1702,6 +1724,17 @@ mod tests {
                 x.z += if k % 2 == 0 { 1e-6 } else { -1e-6 } * (step + 1) as f64;
             }
         }
+        // `compute_forces` clears the sums first: what they held does not matter.
+        let (mut a, mut b) = (sets[0].clone(), sets[0].clone());
+        let (mut fa, mut ta) = (vec![DVec3::X; n], vec![DVec3::Y; n]);
+        let (mut fb, mut tb) = (vec![DVec3::ZERO; n], vec![DVec3::ZERO; n]);
+        a.compute_forces(&p, &params, 1e-7, 0.0, &mut fa, &mut ta);
+        b.compute_forces_zeroed(&p, &params, 1e-7, 0.0, &mut fb, &mut tb);
+        assert!(fa == fb && ta == tb);
+        assert!(
+            fa.iter().any(|f| *f != DVec3::ZERO),
+            "some pairs still touch"
+        );
     }
 
     #[test]

@@ -45,11 +45,11 @@ pub fn local_damping(f: &mut DVec3, v: DVec3, alpha: f64) -> f64 {
     let mut power = 0.0;
     for k in 0..3 {
         let d = alpha * f[k].abs();
-        if v[k] != 0.0 {
-            let s = v[k].signum();
-            f[k] -= d * s;
-            power += d * v[k].abs();
-        }
+        // No damping where `v` is 0: then `d · 0` takes and adds `+0`, which leaves `f` and
+        // the power as they were, to the bit (for finite forces), without a branch.
+        let s = if v[k] != 0.0 { v[k].signum() } else { 0.0 };
+        f[k] -= d * s;
+        power += d * v[k].abs();
     }
     power
 }

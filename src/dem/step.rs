@@ -211,7 +211,7 @@ impl GatherContext<'_> {
         let p = self.p;
         let mut s = ChunkSums::default();
         let candidates = self.candidates.chunk(c);
-        let (mut cur, mut cand) = (0, 0);
+        let mut cur = 0;
         // |net force|² of each particle: their roots are taken after the loop, where they are
         // independent (in the loop each waited for its particle's whole sum).
         let mut net2 = [0.0; PARTICLE_CHUNK];
@@ -226,63 +226,64 @@ impl GatherContext<'_> {
         );
         let inertia = &p.inertia[first..first + n];
         let (vel, omega, torque) = (&mut vel[..n], &mut omega[..n], &mut torque[..n]);
-        for k in 0..n {
-            let i = first + k;
-            let (mut f, mut t) = (force[k], torque[k]);
+        // The walls first, over the few particles that may touch one (in particle, then wall
+        // order, as the sums were always made): their forces join the pair sums, before
+        // gravity. Then a pass over every particle without branches.
+        for &(pi, wi) in candidates {
+            let (i, wi) = (pi as usize, wi as usize);
+            let k = i - first;
+            let key = (i, wi);
             let (x, r, v, om, mi) = (pos[k], radius[k], vel[k], omega[k], inertial_mass[k]);
-            // The walls this particle may touch (most particles none), in wall order.
-            while let Some(&(_, wi)) = candidates.get(cand).filter(|e| e.0 as usize == i) {
-                cand += 1;
-                let (wi, key) = (wi as usize, (i, wi as usize));
-                // The contact's entry of the last step, if it touched this wall.
-                while old
-                    .get(cur)
-                    .is_some_and(|o| (o.particle as usize, o.wall as usize) < key)
-                {
-                    cur += 1;
-                }
-                let had = old
-                    .get(cur)
-                    .is_some_and(|o| (o.particle as usize, o.wall as usize) == key);
-                cur += had as usize;
-                let w = &self.walls[wi];
-                let Some((normal, overlap)) = w.touching(x, r) else {
-                    // Apart: the contact and its history are forgotten.
-                    continue;
-                };
-                let mut h = if had {
-                    old[cur - 1].history
-                } else {
-                    ContactHistory::default()
-                };
-                let law = self.laws[wi].as_ref().expect("one law per wall");
-                let (cf, branch) =
-                    wall_contact(w, law, normal, overlap, r, v, om, mi, &mut h, self.dt);
-                f += cf.force;
-                t += branch.cross(cf.force) + cf.rolling_torque;
-                new.push(WallContact {
-                    particle: i as u32,
-                    wall: wi as u8,
-                    history: h,
-                    force: cf.force,
-                });
-                s.wall_force[wi] += cf.force;
-                s.wall_stiffness[wi] += cf.normal_stiffness;
-                s.wall_contacts[wi] += 1;
-                s.wall_moment += Sym3::sym_outer(x + branch, cf.force);
-                s.wall_elastic += cf.elastic_energy;
-                s.wall_friction += cf.friction_dissipation;
-                s.wall_viscous += cf.viscous_dissipation;
-                s.wall_stiffening += cf.stiffening_work;
-                s.wall_force_sum += cf.force.length();
+            // The contact's entry of the last step, if it touched this wall.
+            while old
+                .get(cur)
+                .is_some_and(|o| (o.particle as usize, o.wall as usize) < key)
+            {
+                cur += 1;
             }
+            let had = old
+                .get(cur)
+                .is_some_and(|o| (o.particle as usize, o.wall as usize) == key);
+            cur += had as usize;
+            let w = &self.walls[wi];
+            let Some((normal, overlap)) = w.touching(x, r) else {
+                // Apart: the contact and its history are forgotten.
+                continue;
+            };
+            let mut h = if had {
+                old[cur - 1].history
+            } else {
+                ContactHistory::default()
+            };
+            let law = self.laws[wi].as_ref().expect("one law per wall");
+            let (cf, branch) = wall_contact(w, law, normal, overlap, r, v, om, mi, &mut h, self.dt);
+            force[k] += cf.force;
+            torque[k] += branch.cross(cf.force) + cf.rolling_torque;
+            new.push(WallContact {
+                particle: i as u32,
+                wall: wi as u8,
+                history: h,
+                force: cf.force,
+            });
+            s.wall_force[wi] += cf.force;
+            s.wall_stiffness[wi] += cf.normal_stiffness;
+            s.wall_contacts[wi] += 1;
+            s.wall_moment += Sym3::sym_outer(x + branch, cf.force);
+            s.wall_elastic += cf.elastic_energy;
+            s.wall_friction += cf.friction_dissipation;
+            s.wall_viscous += cf.viscous_dissipation;
+            s.wall_stiffening += cf.stiffening_work;
+            s.wall_force_sum += cf.force.length();
+        }
+        let mut finite = true;
+        for k in 0..n {
+            let (mut f, mut t) = (force[k], torque[k]);
+            let (v, om) = (vel[k], omega[k]);
             let fg = self.gravity * mass[k];
             f += fg;
             s.gravity_power += fg.dot(v);
             net2[k] = f.length_squared();
-            if !(f.is_finite() && x.is_finite()) && s.bad.is_none() {
-                s.bad = Some(i);
-            }
+            finite &= f.is_finite() && pos[k].is_finite();
             s.local_damping += local_damping(&mut f, v, self.alpha);
             s.local_damping += local_damping(&mut t, om, self.alpha);
             force[k] = f;
@@ -291,9 +292,14 @@ impl GatherContext<'_> {
             // nothing after this reads the particle's velocity in this step.
             if self.dt > 0.0 {
                 let h = 0.5 * self.dt;
-                vel[k] += f * (h / mi);
+                vel[k] += f * (h / inertial_mass[k]);
                 omega[k] += t * (h / inertia[k]);
             }
+        }
+        if !finite {
+            s.bad = (0..n)
+                .find(|&k| !(force[k].is_finite() && pos[k].is_finite()))
+                .map(|k| first + k);
         }
         let net = &mut net2[..n];
         // Vectorised roots, then the sum in particle order.

@@ -119,22 +119,24 @@ impl ParticleSet {
             .fold(DVec3::splat(f64::NEG_INFINITY), |a, &x| a.max(x));
         let cell = 2.0 * self.radius.iter().sum::<f64>() / n as f64;
         let spread = |v: u64| {
-            // The low 21 bits of `v`, two zero bits between each.
-            let mut x = v & 0x1f_ffff;
+            // The low 20 bits of `v`, two zero bits between each.
+            let mut x = v & 0xf_ffff;
             x = (x | x << 32) & 0x1f_0000_0000_ffff;
             x = (x | x << 16) & 0x1f_0000_ff00_00ff;
             x = (x | x << 8) & 0x100f_00f0_0f00_f00f;
             x = (x | x << 4) & 0x10c3_0c30_c30c_30c3;
             (x | x << 2) & 0x1249_2492_4924_9249
         };
-        let key = |x: DVec3| {
+        // A place on the curve in the low 60 bits, below the particle's group (far side of the
+        // first half, near side, near side of the second half, far side): 16 bytes a particle
+        // with its index, as the plain curve's order took.
+        let key = |x: DVec3, group: u8| {
             let c = ((x - lo) / cell)
                 .max(DVec3::ZERO)
-                .min(DVec3::splat(2_097_151.0));
-            spread(c.x as u64) | spread(c.y as u64) << 1 | spread(c.z as u64) << 2
+                .min(DVec3::splat(1_048_575.0));
+            let curve = spread(c.x as u64) | spread(c.y as u64) << 1 | spread(c.z as u64) << 2;
+            (group as u64) << 60 | curve
         };
-        // Per particle: its group (far side of the first half, near side, near side of the
-        // second half, far side), then its place on the curve.
         let mut group = vec![0u8; n];
         if split > 0 && split < n {
             let extent = hi - lo;
@@ -145,9 +147,9 @@ impl ParticleSet {
             } else {
                 2
             };
-            let along = |k: usize| self.pos[k][axis];
-            let by_side = |a: &usize, b: &usize| along(*a).total_cmp(&along(*b)).then(a.cmp(b));
-            let mut side: Vec<usize> = (0..n).collect();
+            let along = |k: u32| self.pos[k as usize][axis];
+            let by_side = |a: &u32, b: &u32| along(*a).total_cmp(&along(*b)).then(a.cmp(b));
+            let mut side: Vec<u32> = (0..n as u32).collect();
             side.select_nth_unstable_by(split, by_side);
             let top_of_first = side[..split]
                 .iter()
@@ -155,17 +157,19 @@ impl ParticleSet {
                 .fold(f64::NEG_INFINITY, f64::max);
             let bottom_of_second = along(side[split]);
             for (rank, &k) in side.iter().enumerate() {
-                group[k] = if rank < split {
+                group[k as usize] = if rank < split {
                     (along(k) > bottom_of_second - reach) as u8
                 } else {
                     3 - (along(k) < top_of_first + reach) as u8
                 };
             }
         }
-        let mut order: Vec<(u8, u64, usize)> =
-            (0..n).map(|k| (group[k], key(self.pos[k]), k)).collect();
+        let mut order: Vec<(u64, u32)> = (0..n)
+            .map(|k| (key(self.pos[k], group[k]), k as u32))
+            .collect();
+        drop(group);
         order.sort_unstable();
-        order.into_iter().map(|(_, _, k)| k).collect()
+        order.into_iter().map(|(_, k)| k as usize).collect()
     }
 
     /// Sets each particle's inertial mass to `max(m, m_min)` where `m_min` is the mass a sphere

@@ -125,7 +125,8 @@ impl Sums {
 trait Runner: Sync {
     /// The number of shares.
     fn threads(&self) -> usize;
-    /// Runs `f(k, item, owned)` for every item, as [`for_each_owned`] does.
+    /// Runs `f(k, item, owned)` for every item, in the shares `bounds`, as
+    /// [`for_each_owned_in`] does.
     fn run<T: Send>(&self, items: Vec<T>, bounds: &[usize], f: impl Fn(usize, T, bool) + Sync);
 }
 
@@ -1004,9 +1005,9 @@ impl ContactSet {
             });
         }
         self.results_stale |= sums_only;
-        // Each chunk's reference overlaps, as disjoint mutable slices.
         let bounds = self.chunk_shares(threads);
         let starts = &self.chunk_start;
+        // Each chunk's reference overlaps, as disjoint mutable slices.
         let mut refs: Vec<&mut [Reference]> = Vec::with_capacity(self.totals.len());
         let mut rest = self.references.as_mut_slice();
         for c in 0..self.totals.len() {

@@ -17,8 +17,8 @@ pub use lanes::{check_kernel_choice, kernel};
 use law::{ContactForce, ContactHistory, ContactKinematics, ContactLaw};
 use rayon::prelude::*;
 
-/// Most pairs in a parallel work unit of the force stage ([`chunk_starts`]); fixed so sums
-/// never depend on threads.
+/// Most pairs in a parallel work unit of the force stage (the list is also cut at its middle
+/// pair); fixed so sums never depend on threads.
 pub const PAIR_CHUNK: usize = 2048;
 
 /// The results of the chunk of pairs a thread evaluates and sums at once that need not be

@@ -17,9 +17,16 @@ use std::sync::atomic::{AtomicU64, Ordering};
 struct Claims<T> {
     items: Vec<UnsafeCell<Option<T>>>,
     /// Per share: the next index to take from its front (low 32 bits) and one past the last
-    /// left at its back (high 32 bits).
-    shares: Vec<AtomicU64>,
+    /// left at its back (high 32 bits), each on cache lines of its own: every claim is a
+    /// compare-and-swap, and two cursors on one line made each thread's claims wait for the
+    /// line to come back from the other's core.
+    shares: Vec<Cursor>,
 }
+
+/// A share's cursors, alone on their cache lines (128 bytes: a line and the one the core
+/// fetches with it).
+#[repr(align(128))]
+struct Cursor(AtomicU64);
 
 // SAFETY: an item is only reached through `take`, which hands each index out once (the claim
 // is a compare-and-swap on its share's cursors), so no two threads ever touch the same item.
@@ -30,7 +37,7 @@ impl<T> Claims<T> {
     fn new(items: Vec<T>, bounds: &[usize]) -> Self {
         let shares = bounds
             .windows(2)
-            .map(|w| AtomicU64::new(w[0] as u64 | ((w[1] as u64) << 32)))
+            .map(|w| Cursor(AtomicU64::new(w[0] as u64 | ((w[1] as u64) << 32))))
             .collect();
         Claims {
             items: items
@@ -43,7 +50,7 @@ impl<T> Claims<T> {
 
     /// Claims the first (`from_front`) or last item left in share `s`.
     fn take(&self, s: usize, from_front: bool) -> Option<(usize, T)> {
-        let cursor = &self.shares[s];
+        let cursor = &self.shares[s].0;
         let mut now = cursor.load(Ordering::Acquire);
         loop {
             let (front, back) = (now & 0xffff_ffff, now >> 32);

@@ -1121,7 +1121,11 @@ impl ContactSet {
                         };
                     }
                 });
-                *taken = !owned;
+                // Written only when taken (they start false): the flags of all chunks share a
+                // cache line.
+                if !owned {
+                    *taken = true;
+                }
             },
         );
         // The chunks other threads took, in order: the last of their shares (all of it where

@@ -129,7 +129,8 @@ pub struct StepReport {
     pub pairs: PairTotals,
     /// Elastic energy stored in wall contacts, J.
     pub wall_elastic_j: f64,
-    /// Mean |net force| over mean |contact force|.
+    /// Mean |net force| over mean |contact force|; NaN after a step that did not measure it
+    /// ([`World::skip_unbalance`]).
     pub unbalanced_ratio: f64,
 }
 
@@ -190,6 +191,8 @@ struct GatherContext<'a> {
     alpha: f64,
     /// Time step, s (0 when the forces are only evaluated: no kick).
     dt: f64,
+    /// Sum the particles' net force magnitudes (for [`StepReport::unbalanced_ratio`]).
+    measure_unbalance: bool,
 }
 
 impl GatherContext<'_> {
@@ -301,10 +304,14 @@ impl GatherContext<'_> {
                 .find(|&k| !(force[k].is_finite() && pos[k].is_finite()))
                 .map(|k| first + k);
         }
-        let net = &mut net2[..n];
-        // Vectorised roots, then the sum in particle order.
-        net.iter_mut().for_each(|f2| *f2 = f2.sqrt());
-        s.net_force_sum = net.iter().fold(0.0, |sum, f| sum + f);
+        s.net_force_sum = if self.measure_unbalance {
+            let net = &mut net2[..n];
+            // Vectorised roots, then the sum in particle order.
+            net.iter_mut().for_each(|f2| *f2 = f2.sqrt());
+            net.iter().fold(0.0, |sum, f| sum + f)
+        } else {
+            f64::NAN
+        };
         s
     }
 }
@@ -346,6 +353,12 @@ pub struct World {
     /// normal contact force of the previous step (0 = no cap).
     pub reference_force_fraction: f64,
     list_ids: Vec<ParticleHandle>,
+    /// When set, the steps skip the unbalanced force ratio (the roots and the sum of every
+    /// particle's net force, a tenth of the gather), and [`StepReport::unbalanced_ratio`] is
+    /// NaN after them. The oedometer sets it on the steps that no check reads; the bench sets
+    /// it. Off by default.
+    #[serde(skip)]
+    pub skip_unbalance: bool,
     /// Particles are sorted along a space-filling curve at each Verlet rebuild when there are
     /// at least this many ([`SORT_MIN_PARTICLES`] by default; `usize::MAX` never sorts).
     pub spatial_sort_min: usize,
@@ -383,6 +396,7 @@ impl World {
             last: StepReport::default(),
             timers: StageTimers::default(),
             reference_force_fraction: 0.0,
+            skip_unbalance: false,
             list_ids: Vec::new(),
             spatial_sort_min: SORT_MIN_PARTICLES,
             chunk_sums: Vec::new(),
@@ -550,6 +564,7 @@ impl World {
             gravity: self.solver.gravity,
             alpha: self.solver.local_damping,
             dt,
+            measure_unbalance: !self.skip_unbalance,
         };
         let chunks: Vec<_> = self
             .force
@@ -597,7 +612,9 @@ impl World {
         self.last.wall_contacts = tot.wall_contacts;
         self.last.wall_moment = tot.wall_moment;
         self.last.wall_elastic_j = tot.wall_elastic;
-        self.last.unbalanced_ratio = if mean_contact > 0.0 {
+        self.last.unbalanced_ratio = if self.skip_unbalance {
+            f64::NAN
+        } else if mean_contact > 0.0 {
             tot.net_force_sum / n.max(1) as f64 / mean_contact
         } else {
             f64::INFINITY

@@ -195,9 +195,12 @@ pub fn run_bench(
     threads: usize,
 ) -> Result<BenchResult, crate::dem::DemFault> {
     // As the peers, the bench reads no per-pair result: the pair stage keeps only the sums.
+    // Nor the unbalanced force ratio.
     let sums_only = std::mem::replace(&mut w.contacts.sums_only, true);
+    let skip_unbalance = std::mem::replace(&mut w.skip_unbalance, true);
     let ran = crate::dem::step::with_busy_workers(|| run_bench_here(w, warmup, steps, threads));
     w.contacts.sums_only = sums_only;
+    w.skip_unbalance = skip_unbalance;
     ran
 }
 
@@ -253,6 +256,29 @@ fn run_bench_here(
 mod tests {
     use super::*;
     use crate::io::packing::parse_packing_text;
+
+    /// Skipping the unbalanced force ratio changes no bit of the motion and leaves the ratio
+    /// NaN; measured again, it is the ratio of the run that measured every step.
+    #[test]
+    fn steps_that_skip_the_unbalanced_ratio_move_the_same_bits() {
+        let rows = parse_packing_text(PEER_PACKING_CSV);
+        let (mut a, mut b) = (bench_world(&rows, 1), bench_world(&rows, 1));
+        for step in 0..30 {
+            b.skip_unbalance = step % 10 != 9;
+            a.step().expect("finite");
+            b.step().expect("finite");
+            assert_eq!(a.particles.pos, b.particles.pos, "step {step}");
+            assert_eq!(a.particles.vel, b.particles.vel, "step {step}");
+            assert_eq!(a.force, b.force, "step {step}");
+            let (ra, rb) = (a.last.unbalanced_ratio, b.last.unbalanced_ratio);
+            assert!(ra.is_finite() && ra > 0.0, "step {step}: {ra}");
+            if b.skip_unbalance {
+                assert!(rb.is_nan(), "step {step}: {rb}");
+            } else {
+                assert_eq!(ra.to_bits(), rb.to_bits(), "step {step}");
+            }
+        }
+    }
 
     #[test]
     fn mirrored_tiles_keep_every_contact_of_the_bed_and_hold_at_the_seams() {

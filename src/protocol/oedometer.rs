@@ -434,6 +434,8 @@ pub fn run_stage(
         let next = steps + 1;
         w.contacts.sums_only = !(next.is_multiple_of(ctl.check_interval)
             || (ctl.crush_interval > 0 && next.is_multiple_of(ctl.crush_interval)));
+        // Nor does any other step read the unbalanced force ratio.
+        w.skip_unbalance = w.contacts.sums_only;
         w.step()?;
         steps += 1;
         // Grains replaced at this step have no contacts until the next force evaluation:

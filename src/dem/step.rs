@@ -285,7 +285,9 @@ impl GatherContext<'_> {
             let fg = self.gravity * mass[k];
             f += fg;
             s.gravity_power += fg.dot(v);
-            net2[k] = f.length_squared();
+            if self.measure_unbalance {
+                net2[k] = f.length_squared();
+            }
             finite &= f.is_finite() && pos[k].is_finite();
             s.local_damping += local_damping(&mut f, v, self.alpha);
             s.local_damping += local_damping(&mut t, om, self.alpha);
@@ -516,8 +518,14 @@ impl World {
         let (mut f, mut t) = (vec![DVec3::ZERO; n], vec![DVec3::ZERO; n]);
         let keep = std::mem::replace(&mut self.contacts.sums_only, false);
         let cap = self.reference_force_cap();
-        self.contacts
-            .compute_forces(&self.particles, &self.pair_params, 0.0, cap, &mut f, &mut t);
+        self.contacts.compute_forces_zeroed(
+            &self.particles,
+            &self.pair_params,
+            0.0,
+            cap,
+            &mut f,
+            &mut t,
+        );
         self.contacts.sums_only = keep;
     }
 

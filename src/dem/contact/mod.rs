@@ -485,12 +485,10 @@ pub struct ContactSet {
     results_stale: bool,
     totals: Vec<PairTotals>,
     /// Where each chunk of pairs of the pair stage begins, and one past the last pair
-    /// ([`chunk_starts`]; made again with the list, so not saved).
+    /// ([`chunk_starts`], which depends on the pair count alone; made again with the list, so
+    /// not saved).
     #[serde(skip)]
     chunk_start: Vec<u32>,
-    /// The rebuild and pair count that `chunk_start` was made for.
-    #[serde(skip)]
-    chunks_for: Option<(u64, usize)>,
     /// [`lanes::Chunk::held`]'s bits, all pairs: set at a rebuild, then the overlapping pairs
     /// of the last stage (derived, so not saved: a list read from a checkpoint starts all set).
     #[serde(skip)]
@@ -802,7 +800,6 @@ impl ContactSet {
         self.chunk_start = chunk_starts(self.len());
         let chunks = self.chunk_start.len() - 1;
         self.totals = vec![PairTotals::default(); chunks];
-        self.chunks_for = Some((self.rebuilds, self.len()));
     }
 
     /// The first chunk of each of `threads` threads' shares of the pair chunks, and the chunk
@@ -978,7 +975,7 @@ impl ContactSet {
             self.torque = bytemuck::zeroed_vec(2 * np);
         }
         let threads = runner.threads();
-        if self.chunks_for != Some((self.rebuilds, np)) {
+        if self.chunk_start.last() != Some(&(np as u32)) {
             // A list read from a checkpoint, which does not keep them.
             self.make_chunks();
         }

@@ -137,14 +137,14 @@ pub struct StepReport {
 /// Wall-clock time spent in each stage of the step.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct StageTimers {
-    /// First half kick and drift, wall motion.
+    /// First half kick and drift (where no step looked ahead), wall motion.
     pub integrate: Duration,
     /// Verlet-list checks and rebuilds.
     pub neighbours: Duration,
     /// Particle–particle force law, and the pair sums of most particles.
     pub pair_forces: Duration,
     /// Wall forces, the pair sums of the particles left out by the pair stage, gravity, local
-    /// damping, second half kick.
+    /// damping, second half kick (and, looking ahead, the next step's first and its drift).
     pub walls_gather: Duration,
 }
 
@@ -193,17 +193,22 @@ struct GatherContext<'a> {
     dt: f64,
     /// Sum the particles' net force magnitudes (for [`StepReport::unbalanced_ratio`]).
     measure_unbalance: bool,
+    /// Also do the next step's first half kick and drift ([`World::look_ahead`]).
+    look_ahead: bool,
 }
 
 impl GatherContext<'_> {
     /// Net force and torque on the particles of chunk `c` (pairs, walls, gravity, local
-    /// damping), written to `force` and `torque`. The chunk's wall contacts of the last step
-    /// are `old`; this step's are pushed to `new`, in the same order (particle, then wall).
-    /// Returns the chunk's sums.
+    /// damping), written to `force` and `torque`, and the second half kick of `vel` and
+    /// `omega`. With [`GatherContext::look_ahead`], then the next step's first half kick and
+    /// the drift of `pos`, and `force` and `torque` cleared to `+0` for the next pair stage
+    /// instead. The chunk's wall contacts of the last step are `old`; this step's are pushed
+    /// to `new`, in the same order (particle, then wall). Returns the chunk's sums.
     #[allow(clippy::too_many_arguments)]
     fn gather_chunk(
         &self,
         c: usize,
+        pos: &mut [DVec3],
         force: &mut [DVec3],
         torque: &mut [DVec3],
         vel: &mut [DVec3],
@@ -222,13 +227,18 @@ impl GatherContext<'_> {
         // First the pair sums the pair stage left out (those of the boundary particles), in a
         // loop of their own, then everything else per particle.
         self.contacts.gather_boundary(first, force, torque);
-        let (pos, radius) = (&p.pos[first..first + n], &p.radius[first..first + n]);
+        let radius = &p.radius[first..first + n];
         let (mass, inertial_mass) = (
             &p.mass[first..first + n],
             &p.inertial_mass[first..first + n],
         );
         let inertia = &p.inertia[first..first + n];
-        let (vel, omega, torque) = (&mut vel[..n], &mut omega[..n], &mut torque[..n]);
+        let (pos, vel, omega, torque) = (
+            &mut pos[..n],
+            &mut vel[..n],
+            &mut omega[..n],
+            &mut torque[..n],
+        );
         // The walls first, over the few particles that may touch one (in particle, then wall
         // order, as the sums were always made): their forces join the pair sums, before
         // gravity. Then a pass over every particle without branches.
@@ -278,7 +288,10 @@ impl GatherContext<'_> {
             s.wall_stiffening += cf.stiffening_work;
             s.wall_force_sum += cf.force.length();
         }
-        let mut finite = true;
+        // The first particle whose force or position is not finite (`n`: none), without a
+        // branch.
+        let mut bad = n;
+        let (dt, h) = (self.dt, 0.5 * self.dt);
         for k in 0..n {
             let (mut f, mut t) = (force[k], torque[k]);
             let (v, om) = (vel[k], omega[k]);
@@ -288,23 +301,30 @@ impl GatherContext<'_> {
             if self.measure_unbalance {
                 net2[k] = f.length_squared();
             }
-            finite &= f.is_finite() && pos[k].is_finite();
+            let ok = f.is_finite() && pos[k].is_finite();
+            bad = bad.min(if ok { n } else { k });
             s.local_damping += local_damping(&mut f, v, self.alpha);
             s.local_damping += local_damping(&mut t, om, self.alpha);
-            force[k] = f;
-            torque[k] = t;
             // The second half kick of velocity Verlet, here rather than in a pass of its own:
             // nothing after this reads the particle's velocity in this step.
-            if self.dt > 0.0 {
-                let h = 0.5 * self.dt;
-                vel[k] += f * (h / inertial_mass[k]);
-                omega[k] += t * (h / inertia[k]);
+            if dt > 0.0 {
+                let (a, alpha) = (f * (h / inertial_mass[k]), t * (h / inertia[k]));
+                vel[k] += a;
+                omega[k] += alpha;
+                if self.look_ahead {
+                    // The next step's first half kick (the same net force, so the same
+                    // increments: `kick_drift`'s bits) and drift; its pair stage sums from +0.
+                    vel[k] += a;
+                    omega[k] += alpha;
+                    pos[k] += vel[k] * dt;
+                    (f, t) = (DVec3::ZERO, DVec3::ZERO);
+                }
             }
+            force[k] = f;
+            torque[k] = t;
         }
-        if !finite {
-            s.bad = (0..n)
-                .find(|&k| !(force[k].is_finite() && pos[k].is_finite()))
-                .map(|k| first + k);
+        if bad < n {
+            s.bad = Some(first + bad);
         }
         s.net_force_sum = if self.measure_unbalance {
             let net = &mut net2[..n];
@@ -361,6 +381,21 @@ pub struct World {
     /// it. Off by default.
     #[serde(skip)]
     pub skip_unbalance: bool,
+    /// When set, a step's gather also does the next step's first half kick and drift, in the
+    /// same pass over the particles, and the next step skips them: the same operations in the
+    /// same order, so the same bits, for one pass over the particles less per step. Between
+    /// the two steps the particles are then half a kick and a drift ahead (positions of the
+    /// next step's forces, velocities of its half step) and [`World::force`] and
+    /// [`World::torque`] hold `+0`: set it only on steps after which nothing reads or changes
+    /// the particles before the next step (walls may be given new velocities). A step that
+    /// fails is left ahead. The oedometer sets it with [`ContactSet::sums_only`], the bench on
+    /// all its steps but the last. Off by default.
+    #[serde(skip)]
+    pub look_ahead: bool,
+    /// The last step looked ahead ([`World::look_ahead`]): the next one skips its kick and
+    /// drift.
+    #[serde(skip)]
+    ahead: bool,
     /// Particles are sorted along a space-filling curve at each Verlet rebuild when there are
     /// at least this many ([`SORT_MIN_PARTICLES`] by default; `usize::MAX` never sorts).
     pub spatial_sort_min: usize,
@@ -399,6 +434,8 @@ impl World {
             timers: StageTimers::default(),
             reference_force_fraction: 0.0,
             skip_unbalance: false,
+            look_ahead: false,
+            ahead: false,
             list_ids: Vec::new(),
             spatial_sort_min: SORT_MIN_PARTICLES,
             chunk_sums: Vec::new(),
@@ -411,18 +448,23 @@ impl World {
     }
 
     /// Advances one time step of velocity Verlet. The stages, in order:
-    /// 1. `integrate`: half kick, drift, move the walls;
+    /// 1. `integrate`: half kick, drift (unless the last step's gather did them, looking
+    ///    ahead: [`World::look_ahead`]), move the walls;
     /// 2. `update_neighbours`: rebuild the Verlet list if the skin is used up;
     /// 3. `compute_pair_forces`: particle–particle force law, per pair, each pair's force and
     ///    torques added to its particles' sums in pair order;
     /// 4. `gather_forces`: the pair sums of the particles the pair stage left out (their
     ///    pairs lie in two threads' shares), in the same order, then wall contacts, gravity,
-    ///    local damping, and the second half kick of each particle once its force is known.
+    ///    local damping, and the second half kick of each particle once its force is known
+    ///    (looking ahead, the next step's first half kick and drift too).
     pub fn step(&mut self) -> Result<(), DemFault> {
         let dt = self.solver.dt;
         let t0 = Instant::now();
         let old_wall_force = self.last.wall_force;
-        kick_drift(&mut self.particles, &mut self.force, &mut self.torque, dt);
+        // The last step's gather did this step's kick and drift when it looked ahead.
+        if !std::mem::take(&mut self.ahead) {
+            kick_drift(&mut self.particles, &mut self.force, &mut self.torque, dt);
+        }
         for w in &mut self.walls {
             w.advance(dt);
         }
@@ -560,9 +602,12 @@ impl World {
         for (l, w) in laws.iter_mut().zip(&self.walls) {
             *l = Some(ContactLaw::new(&w.params));
         }
-        // Velocities are taken out of the particle set while the stage writes them (the kick).
+        // Velocities (and positions, with the look-ahead's drift) are taken out of the particle
+        // set while the stage writes them.
+        let mut pos = std::mem::take(&mut self.particles.pos);
         let mut vel = std::mem::take(&mut self.particles.vel);
         let mut omega = std::mem::take(&mut self.particles.omega);
+        let look_ahead = self.look_ahead && dt > 0.0;
         let ctx = GatherContext {
             p: &self.particles,
             walls: &self.walls,
@@ -573,19 +618,22 @@ impl World {
             alpha: self.solver.local_damping,
             dt,
             measure_unbalance: !self.skip_unbalance,
+            look_ahead,
         };
-        let chunks: Vec<_> = self
-            .force
+        let chunks: Vec<_> = pos
             .chunks_mut(PARTICLE_CHUNK)
+            .zip(self.force.chunks_mut(PARTICLE_CHUNK))
             .zip(self.torque.chunks_mut(PARTICLE_CHUNK))
             .zip(vel.chunks_mut(PARTICLE_CHUNK))
             .zip(omega.chunks_mut(PARTICLE_CHUNK))
             .zip(self.chunk_sums.iter_mut())
             .zip(self.wall_contacts.buffers(n))
             .collect();
-        for_each_affine(chunks, |c, (((((f, t), v), om), s), (old, new))| {
-            *s = ctx.gather_chunk(c, f, t, v, om, old, new);
+        for_each_affine(chunks, |c, ((((((x, f), t), v), om), s), (old, new))| {
+            *s = ctx.gather_chunk(c, x, f, t, v, om, old, new);
         });
+        self.ahead = look_ahead;
+        self.particles.pos = pos;
         self.particles.vel = vel;
         self.particles.omega = omega;
         self.wall_contacts.swap();
@@ -668,6 +716,10 @@ impl World {
     /// Removes the particles with `keep[i] == false` and appends `added` (already sized and
     /// moving); per-particle arrays follow, contact history of surviving pairs is kept by id.
     pub fn replace_particles(&mut self, keep: &[bool], added: &ParticleSet) {
+        debug_assert!(
+            !self.ahead,
+            "particles replaced after a step that looked ahead"
+        );
         let (mut f, mut t) = (Vec::new(), Vec::new());
         let mut new_index = Vec::with_capacity(keep.len());
         let mut kept = 0u32;

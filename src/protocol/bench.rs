@@ -195,12 +195,14 @@ pub fn run_bench(
     threads: usize,
 ) -> Result<BenchResult, crate::dem::DemFault> {
     // As the peers, the bench reads no per-pair result: the pair stage keeps only the sums.
-    // Nor the unbalanced force ratio.
+    // Nor the unbalanced force ratio, nor the particles between steps (it looks ahead).
     let sums_only = std::mem::replace(&mut w.contacts.sums_only, true);
     let skip_unbalance = std::mem::replace(&mut w.skip_unbalance, true);
+    let look_ahead = std::mem::replace(&mut w.look_ahead, true);
     let ran = crate::dem::step::with_busy_workers(|| run_bench_here(w, warmup, steps, threads));
     w.contacts.sums_only = sums_only;
     w.skip_unbalance = skip_unbalance;
+    w.look_ahead = look_ahead;
     ran
 }
 
@@ -211,7 +213,10 @@ fn run_bench_here(
     threads: usize,
 ) -> Result<BenchResult, crate::dem::DemFault> {
     let cpp = |w: &World| 2.0 * w.last.pairs.touching as f64 / w.particles.len() as f64;
-    for _ in 0..warmup {
+    // The last step does not look ahead: the world is left at a whole step.
+    let look_ahead = w.look_ahead;
+    for s in 1..=warmup {
+        w.look_ahead = look_ahead && (s < warmup || steps > 0);
         w.step()?;
     }
     let mut samples = vec![cpp(w)];
@@ -219,6 +224,7 @@ fn run_bench_here(
     w.timers = Default::default();
     let t0 = Instant::now();
     for s in 1..=steps {
+        w.look_ahead = look_ahead && s < steps;
         w.step()?;
         if s % 2000 == 0 || s == steps {
             samples.push(cpp(w));
@@ -276,6 +282,31 @@ mod tests {
                 assert!(rb.is_nan(), "step {step}: {rb}");
             } else {
                 assert_eq!(ra.to_bits(), rb.to_bits(), "step {step}");
+            }
+        }
+    }
+
+    /// Steps that look ahead leave the same bits as steps that do not, at every step that does
+    /// not look ahead (one in ten, and two in a row); in between, the particles are a half kick
+    /// and a drift ahead and the sums are cleared.
+    #[test]
+    fn steps_that_look_ahead_move_the_same_bits() {
+        let rows = parse_packing_text(PEER_PACKING_CSV);
+        let (mut a, mut b) = (bench_world(&rows, 1), bench_world(&rows, 1));
+        for step in 0..40 {
+            b.look_ahead = step % 10 < 8;
+            a.step().expect("finite");
+            b.step().expect("finite");
+            assert_eq!(a.last.wall_force, b.last.wall_force, "step {step}");
+            if b.look_ahead {
+                assert_ne!(a.particles.pos, b.particles.pos, "step {step}");
+                assert!(b.force.iter().all(|f| *f == DVec3::ZERO), "step {step}");
+            } else {
+                assert_eq!(a.particles.pos, b.particles.pos, "step {step}");
+                assert_eq!(a.particles.vel, b.particles.vel, "step {step}");
+                assert_eq!(a.particles.omega, b.particles.omega, "step {step}");
+                assert_eq!(a.force, b.force, "step {step}");
+                assert_eq!(a.torque, b.torque, "step {step}");
             }
         }
     }

@@ -434,8 +434,10 @@ pub fn run_stage(
         let next = steps + 1;
         w.contacts.sums_only = !(next.is_multiple_of(ctl.check_interval)
             || (ctl.crush_interval > 0 && next.is_multiple_of(ctl.crush_interval)));
-        // Nor does any other step read the unbalanced force ratio.
+        // Nor does any other step read the unbalanced force ratio, nor the particles before the
+        // next step (which only sets the platen's velocity): the gather looks ahead.
         w.skip_unbalance = w.contacts.sums_only;
+        w.look_ahead = w.contacts.sums_only;
         w.step()?;
         steps += 1;
         // Grains replaced at this step have no contacts until the next force evaluation:

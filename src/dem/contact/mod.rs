@@ -871,9 +871,9 @@ impl ContactSet {
     ///
     /// The pairs' forces and torques are summed per particle into `force_sums` (N) and
     /// `torque_sums` (N m), one entry per particle, in pair order: for each particle its pairs
-    /// as `j`, then its pairs as `i`, whatever the thread count. The sums of the
-    /// [`ContactSet::boundary`] particles are left at zero: [`ContactSet::gather_boundary`]
-    /// makes them, in the same order.
+    /// as `j`, then its pairs as `i`, whatever the thread count. The sums of the boundary
+    /// particles (those with pairs in two threads' shares of the pair chunks) are left at zero:
+    /// [`ContactSet::gather_boundary`] makes them, in the same order.
     pub fn compute_forces(
         &mut self,
         p: &ParticleSet,
@@ -1195,8 +1195,9 @@ impl ContactSet {
         f
     }
 
-    /// The pair sums of the [`ContactSet::boundary`] particles among `first..first + force.len()`
-    /// (which the last pair stage left out, and put in its outboxes), written to their entries
+    /// The pair sums of the boundary particles (those with pairs in two threads' shares of the
+    /// pair chunks) among `first..first + force.len()` (which the last pair stage left out,
+    /// and put in its outboxes), written to their entries
     /// of `force` (N) and `torque` (N m), in pair order; the others are left as they are.
     ///
     /// # Panics

@@ -25,9 +25,9 @@ fn return_freed_arrays_to_the_system() {
 /// The system allocator, with every block of at least [`HUGE_MIN`] bytes marked for
 /// transparent huge pages (2 MiB), where the kernel gives them only to regions asked for
 /// (`/sys/kernel/mm/transparent_hugepage/enabled` at `madvise`, as on Debian). A million
-/// grains' arrays span 130,000 pages of 4 KiB, far more than a core's TLB holds: the pair
-/// stage's loads by index, and the first touch of the arrays a Verlet rebuild makes, then each
-/// wait on a page walk or a fault. With huge pages the million-grain bench ran 5 % faster
+/// grains' arrays span 130,000 pages of 4 KiB, far more than a core's TLB holds, and the
+/// fresh arrays of each Verlet rebuild fault once per page at their first touch. With huge
+/// pages the million-grain bench ran 2.6 % faster, most of it in the rebuilds
 /// (docs/performance.md, section 3). The results are the same bits: only the pages change.
 struct HugePages;
 

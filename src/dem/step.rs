@@ -308,14 +308,14 @@ impl GatherContext<'_> {
             // The second half kick of velocity Verlet, here rather than in a pass of its own:
             // nothing after this reads the particle's velocity in this step.
             if dt > 0.0 {
-                let (a, alpha) = (f * (h / inertial_mass[k]), t * (h / inertia[k]));
-                vel[k] += a;
-                omega[k] += alpha;
+                let (dv, dw) = (f * (h / inertial_mass[k]), t * (h / inertia[k]));
+                vel[k] += dv;
+                omega[k] += dw;
                 if self.look_ahead {
                     // The next step's first half kick (the same net force, so the same
                     // increments: `kick_drift`'s bits) and drift; its pair stage sums from +0.
-                    vel[k] += a;
-                    omega[k] += alpha;
+                    vel[k] += dv;
+                    omega[k] += dw;
                     pos[k] += vel[k] * dt;
                     (f, t) = (DVec3::ZERO, DVec3::ZERO);
                 }

@@ -32,13 +32,16 @@ fn return_freed_arrays_to_the_system() {
 struct HugePages;
 
 /// Blocks smaller than this are left as they come: at most one 2 MiB page fits in them.
+#[cfg_attr(not(target_os = "linux"), allow(dead_code))]
 const HUGE_MIN: usize = 4 << 20;
 
 /// Bytes of a huge page on x86-64 and arm64 Linux with 4 KiB base pages.
+#[cfg_attr(not(target_os = "linux"), allow(dead_code))]
 const HUGE: usize = 2 << 20;
 
 /// The whole huge pages inside the block of `size` bytes at address `p`, as `(start, end)`
 /// addresses; `None` for a block under [`HUGE_MIN`] or one that holds no whole huge page.
+#[cfg_attr(not(target_os = "linux"), allow(dead_code))]
 fn huge_range(p: usize, size: usize) -> Option<(usize, usize)> {
     let start = p.next_multiple_of(HUGE);
     let end = (p + size) & !(HUGE - 1);
@@ -51,9 +54,13 @@ fn advise_huge_pages(p: *mut u8, size: usize) {
     #[cfg(target_os = "linux")]
     if let Some((start, end)) = huge_range(p as usize, size) {
         // SAFETY: the range lies inside the block just allocated; madvise with MADV_HUGEPAGE
-        // changes how its pages are backed, never their contents.
+        // changes how its pages are backed, never their contents. A failure (a kernel without
+        // huge pages) sets errno, which the allocator's caller may be about to read: it is put
+        // back.
         unsafe {
+            let errno = *libc::__errno_location();
             libc::madvise(start as *mut libc::c_void, end - start, libc::MADV_HUGEPAGE);
+            *libc::__errno_location() = errno;
         }
     }
     #[cfg(not(target_os = "linux"))]

@@ -1,5 +1,6 @@
 //! Velocity Verlet (its first half kick and drift; the second half kick is done by the gather
-//! stage of `World::step`), Cundall's local damping and the critical time step.
+//! stage of `World::step`, and on steps that look ahead the next step's first half kick and
+//! drift too), Cundall's local damping and the critical time step.
 
 use crate::dem::materials::{ContactModel, Material, rayleigh_time_step};
 use crate::dem::parallel::for_each_affine;

@@ -306,14 +306,16 @@ impl GatherContext<'_> {
             s.local_damping += local_damping(&mut f, v, self.alpha);
             s.local_damping += local_damping(&mut t, om, self.alpha);
             // The second half kick of velocity Verlet, here rather than in a pass of its own:
-            // nothing after this reads the particle's velocity in this step.
+            // nothing else reads the particle's velocity in this step.
             if dt > 0.0 {
                 let (dv, dw) = (f * (h / inertial_mass[k]), t * (h / inertia[k]));
                 vel[k] += dv;
                 omega[k] += dw;
-                if self.look_ahead {
+                if self.look_ahead && ok {
                     // The next step's first half kick (the same net force, so the same
                     // increments: `kick_drift`'s bits) and drift; its pair stage sums from +0.
+                    // A particle whose force or position is not finite keeps them, for the
+                    // fault's snapshot.
                     vel[k] += dv;
                     omega[k] += dw;
                     pos[k] += vel[k] * dt;
@@ -354,7 +356,8 @@ pub struct World {
     /// Particle–wall contacts (sparse: only touching pairs are stored).
     pub wall_contacts: WallContacts,
     /// Net force on each particle (after local damping), N; within a step, from the kick to
-    /// the gather, the sums of its pair forces.
+    /// the gather, the sums of its pair forces; `+0` after a step that looked ahead
+    /// ([`World::look_ahead`]).
     pub force: Vec<DVec3>,
     /// Net torque on each particle, N m (within a step, as `force`).
     pub torque: Vec<DVec3>,
@@ -388,7 +391,8 @@ pub struct World {
     /// next step's forces, velocities of its half step) and [`World::force`] and
     /// [`World::torque`] hold `+0`: set it only on steps after which nothing reads or changes
     /// the particles before the next step (walls may be given new velocities). A step that
-    /// fails is left ahead. The oedometer sets it with [`ContactSet::sums_only`], the bench on
+    /// fails is left ahead, but for the particles whose force or position is not finite,
+    /// which keep them (and their place) for the fault's snapshot. The oedometer sets it with [`ContactSet::sums_only`], the bench on
     /// all its steps but the last. Off by default.
     #[serde(skip)]
     pub look_ahead: bool,
@@ -549,8 +553,9 @@ impl World {
     /// ([`ContactSet::sums_only`]), for a snapshot of a state that is not stepped on after it
     /// (a fault). They are evaluated anew with no time increment: the springs are not advanced
     /// but are turned into the present contact planes, reference overlaps decay one step more,
-    /// and the dashpots see the velocities after the step's second half kick, so they differ a
-    /// little from the forces of the step itself. The per-particle sums, the totals and the
+    /// and the dashpots see the velocities after the step's second half kick (after a step that
+    /// looked ahead, the positions and velocities of the next step's first half kick and drift),
+    /// so they differ a little from the forces of the step itself. The per-particle sums, the totals and the
     /// energy ledger are left as they are.
     pub fn refresh_pair_results(&mut self) {
         if !self.contacts.results_stale() {

@@ -213,10 +213,11 @@ fn run_bench_here(
     threads: usize,
 ) -> Result<BenchResult, crate::dem::DemFault> {
     let cpp = |w: &World| 2.0 * w.last.pairs.touching as f64 / w.particles.len() as f64;
-    // The last step does not look ahead: the world is left at a whole step.
+    // The last step of each phase does not look ahead: the timed steps do all their kicks and
+    // drifts, and the world is left at a whole step.
     let look_ahead = w.look_ahead;
     for s in 1..=warmup {
-        w.look_ahead = look_ahead && (s < warmup || steps > 0);
+        w.look_ahead = look_ahead && s < warmup;
         w.step()?;
     }
     let mut samples = vec![cpp(w)];
@@ -287,28 +288,51 @@ mod tests {
     }
 
     /// Steps that look ahead leave the same bits as steps that do not, at every step that does
-    /// not look ahead (one in ten, and two in a row); in between, the particles are a half kick
-    /// and a drift ahead and the sums are cleared.
+    /// not look ahead (two in ten), without and with local damping; in between, the particles
+    /// are a half kick and a drift ahead and the sums are cleared.
     #[test]
     fn steps_that_look_ahead_move_the_same_bits() {
         let rows = parse_packing_text(PEER_PACKING_CSV);
-        let (mut a, mut b) = (bench_world(&rows, 1), bench_world(&rows, 1));
-        for step in 0..40 {
-            b.look_ahead = step % 10 < 8;
-            a.step().expect("finite");
-            b.step().expect("finite");
-            assert_eq!(a.last.wall_force, b.last.wall_force, "step {step}");
-            if b.look_ahead {
-                assert_ne!(a.particles.pos, b.particles.pos, "step {step}");
-                assert!(b.force.iter().all(|f| *f == DVec3::ZERO), "step {step}");
-            } else {
-                assert_eq!(a.particles.pos, b.particles.pos, "step {step}");
-                assert_eq!(a.particles.vel, b.particles.vel, "step {step}");
-                assert_eq!(a.particles.omega, b.particles.omega, "step {step}");
-                assert_eq!(a.force, b.force, "step {step}");
-                assert_eq!(a.torque, b.torque, "step {step}");
+        for alpha in [0.0, 0.7] {
+            let (mut a, mut b) = (bench_world(&rows, 1), bench_world(&rows, 1));
+            a.solver.local_damping = alpha;
+            b.solver.local_damping = alpha;
+            for step in 0..40 {
+                b.look_ahead = step % 10 < 8;
+                a.step().expect("finite");
+                b.step().expect("finite");
+                let at = format!("step {step}, damping {alpha}");
+                assert_eq!(a.last.wall_force, b.last.wall_force, "{at}");
+                if b.look_ahead {
+                    assert_ne!(a.particles.pos, b.particles.pos, "{at}");
+                    assert!(b.force.iter().all(|f| *f == DVec3::ZERO), "{at}");
+                    assert!(b.torque.iter().all(|t| *t == DVec3::ZERO), "{at}");
+                } else {
+                    assert_eq!(a.particles.pos, b.particles.pos, "{at}");
+                    assert_eq!(a.particles.vel, b.particles.vel, "{at}");
+                    assert_eq!(a.particles.omega, b.particles.omega, "{at}");
+                    assert_eq!(a.force, b.force, "{at}");
+                    assert_eq!(a.torque, b.torque, "{at}");
+                }
             }
         }
+    }
+
+    /// A step that fails while looking ahead leaves the particle it names where it was, with
+    /// its non-finite force, for the fault's snapshot.
+    #[test]
+    fn a_fault_while_looking_ahead_keeps_the_failed_particle_in_place() {
+        let rows = parse_packing_text(PEER_PACKING_CSV);
+        let mut w = bench_world(&rows, 1);
+        w.solver.dt *= 40.0;
+        w.look_ahead = true;
+        let fault = (0..200)
+            .find_map(|_| w.step().err())
+            .expect("dt x 40 fails");
+        let crate::dem::DemFault::NonFinite { id, .. } = fault;
+        let k = w.particles.id.iter().position(|&i| i == id).expect("id");
+        assert!(w.particles.pos[k].is_finite(), "{:?}", w.particles.pos[k]);
+        assert!(!w.force[k].is_finite(), "{:?}", w.force[k]);
     }
 
     #[test]

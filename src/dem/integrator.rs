@@ -36,6 +36,297 @@ pub fn kick_drift(p: &mut ParticleSet, force: &mut [DVec3], torque: &mut [DVec3]
     });
 }
 
+/// What [`finish`] applies to every particle of a chunk.
+#[derive(Clone, Copy, Debug)]
+pub struct Finish {
+    /// Gravity, m/s².
+    pub gravity: DVec3,
+    /// Local damping coefficient ([`local_damping`]).
+    pub alpha: f64,
+    /// Time step, s (0: the forces are only evaluated, nothing moves).
+    pub dt: f64,
+    /// Also the next step's first half kick and drift, and the sums cleared (see
+    /// `World::look_ahead`).
+    pub look_ahead: bool,
+    /// Store each particle's |net force|², N², for the unbalanced force ratio.
+    pub measure_unbalance: bool,
+}
+
+/// The particles of a chunk, as [`finish`] reads and writes them (one entry per particle in
+/// each slice, SI units).
+pub struct FinishChunk<'a> {
+    /// Positions, m.
+    pub pos: &'a mut [DVec3],
+    /// Pair and wall forces in, net forces out (or `+0` looking ahead), N.
+    pub force: &'a mut [DVec3],
+    /// Pair and wall torques in, net torques out (or `+0` looking ahead), N m.
+    pub torque: &'a mut [DVec3],
+    /// Velocities, m/s.
+    pub vel: &'a mut [DVec3],
+    /// Angular velocities, rad/s.
+    pub omega: &'a mut [DVec3],
+    /// Masses (gravity), kg.
+    pub mass: &'a [f64],
+    /// Inertial masses (the kicks), kg.
+    pub inertial_mass: &'a [f64],
+    /// Moments of inertia, kg m².
+    pub inertia: &'a [f64],
+    /// |net force|² of each particle, N² (written where [`Finish::measure_unbalance`]).
+    pub net2: &'a mut [f64],
+}
+
+/// The sums of [`finish`] over a chunk.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FinishSums {
+    /// Power of gravity, W, summed in particle order.
+    pub gravity_power: f64,
+    /// Power removed by local damping, W, summed in particle order (forces, then torques).
+    pub local_damping: f64,
+    /// The first particle whose force or position is not finite.
+    pub bad: Option<usize>,
+}
+
+/// The gather's pass over each particle once its pair and wall forces are summed: gravity,
+/// local damping, the second half kick of velocity Verlet, and with [`Finish::look_ahead`] the
+/// next step's first half kick (the same increment, as [`kick_drift`] makes it) and drift, for
+/// every particle whose force and position are finite (the others keep them, for a fault's
+/// snapshot). Where the CPU has AVX-512 and the pair stage uses it, eight particles at a time,
+/// with the same bits.
+pub fn finish(c: &Finish, p: FinishChunk) -> FinishSums {
+    #[cfg(target_arch = "x86_64")]
+    if crate::dem::contact::kernel() == "avx512" {
+        // SAFETY: the pair stage takes its AVX-512 build only where the CPU runs it (F, VL).
+        return unsafe { finish_avx512(c, p) };
+    }
+    let mut sums = FinishSums::default();
+    finish_from(c, p, 0, &mut sums);
+    sums
+}
+
+/// [`finish`] one particle at a time, from particle `from` on, adding to `sums`.
+#[inline(always)]
+fn finish_from(c: &Finish, p: FinishChunk, from: usize, sums: &mut FinishSums) {
+    let n = p.force.len();
+    let (dt, h) = (c.dt, 0.5 * c.dt);
+    let mut bad = n;
+    for k in from..n {
+        let (mut f, mut t) = (p.force[k], p.torque[k]);
+        let (v, om) = (p.vel[k], p.omega[k]);
+        let fg = c.gravity * p.mass[k];
+        f += fg;
+        sums.gravity_power += fg.dot(v);
+        if c.measure_unbalance {
+            p.net2[k] = f.length_squared();
+        }
+        let ok = f.is_finite() && p.pos[k].is_finite();
+        bad = bad.min(if ok { n } else { k });
+        sums.local_damping += local_damping(&mut f, v, c.alpha);
+        sums.local_damping += local_damping(&mut t, om, c.alpha);
+        if dt > 0.0 {
+            let (dv, dw) = (f * (h / p.inertial_mass[k]), t * (h / p.inertia[k]));
+            p.vel[k] += dv;
+            p.omega[k] += dw;
+            if c.look_ahead && ok {
+                p.vel[k] += dv;
+                p.omega[k] += dw;
+                p.pos[k] += p.vel[k] * dt;
+                (f, t) = (DVec3::ZERO, DVec3::ZERO);
+            }
+        }
+        p.force[k] = f;
+        p.torque[k] = t;
+    }
+    if bad < n && sums.bad.is_none() {
+        sums.bad = Some(bad);
+    }
+}
+
+/// Eight `DVec3`s from `v[k0..k0 + 8]` as their x, y and z lanes.
+///
+/// # Safety
+/// AVX-512 F; `k0 + 8 <= v.len()`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn load8(v: &[DVec3], k0: usize) -> [std::arch::x86_64::__m512d; 3] {
+    use std::arch::x86_64::*;
+    debug_assert!(k0 + 8 <= v.len());
+    // SAFETY: `DVec3` is three `f64`s in a row (`repr(C)`); the 24 values lie in `v`.
+    unsafe {
+        let at = v.as_ptr().add(k0).cast::<f64>();
+        let (a0, a1, a2) = (
+            _mm512_loadu_pd(at),
+            _mm512_loadu_pd(at.add(8)),
+            _mm512_loadu_pd(at.add(16)),
+        );
+        let pick = |first: [i64; 8], second: [i64; 8]| {
+            let i = _mm512_loadu_epi64(first.as_ptr());
+            let j = _mm512_loadu_epi64(second.as_ptr());
+            _mm512_permutex2var_pd(_mm512_permutex2var_pd(a0, i, a1), j, a2)
+        };
+        [
+            pick([0, 3, 6, 9, 12, 15, 0, 0], [0, 1, 2, 3, 4, 5, 10, 13]),
+            pick([1, 4, 7, 10, 13, 0, 0, 0], [0, 1, 2, 3, 4, 8, 11, 14]),
+            pick([2, 5, 8, 11, 14, 0, 0, 0], [0, 1, 2, 3, 4, 9, 12, 15]),
+        ]
+    }
+}
+
+/// Stores the x, y and z lanes `c` as the eight `DVec3`s `v[k0..k0 + 8]`.
+///
+/// # Safety
+/// AVX-512 F; `k0 + 8 <= v.len()`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn store8(v: &mut [DVec3], k0: usize, c: [std::arch::x86_64::__m512d; 3]) {
+    use std::arch::x86_64::*;
+    debug_assert!(k0 + 8 <= v.len());
+    // SAFETY: as in `load8`.
+    unsafe {
+        let at = v.as_mut_ptr().add(k0).cast::<f64>();
+        let pick = |first: [i64; 8], second: [i64; 8]| {
+            let i = _mm512_loadu_epi64(first.as_ptr());
+            let j = _mm512_loadu_epi64(second.as_ptr());
+            _mm512_permutex2var_pd(_mm512_permutex2var_pd(c[0], i, c[1]), j, c[2])
+        };
+        _mm512_storeu_pd(
+            at,
+            pick([0, 8, 0, 1, 9, 0, 2, 10], [0, 1, 8, 3, 4, 9, 6, 7]),
+        );
+        _mm512_storeu_pd(
+            at.add(8),
+            pick([0, 3, 11, 0, 4, 12, 0, 5], [10, 1, 2, 11, 4, 5, 12, 7]),
+        );
+        _mm512_storeu_pd(
+            at.add(16),
+            pick([13, 0, 6, 14, 0, 7, 15, 0], [0, 13, 2, 3, 14, 5, 6, 15]),
+        );
+    }
+}
+
+/// [`finish`] eight particles at a time with AVX-512, the rest one at a time: the operations of
+/// [`finish_from`] lane by lane, and its sums in particle order.
+///
+/// # Safety
+/// The CPU must support AVX-512 F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn finish_avx512(c: &Finish, p: FinishChunk) -> FinishSums {
+    use std::arch::x86_64::*;
+    let n = p.force.len();
+    let full = n - n % 8;
+    let (dt, h) = (c.dt, 0.5 * c.dt);
+    let mut sums = FinishSums::default();
+    let zero = _mm512_setzero_pd();
+    let inf = _mm512_set1_pd(f64::INFINITY);
+    let abs = |a: __m512d| _mm512_abs_pd(a);
+    // |a| < ∞ is false for ±∞ and NaN.
+    let finite = |a: [__m512d; 3]| {
+        _mm512_cmp_pd_mask::<_CMP_LT_OQ>(abs(a[0]), inf)
+            & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(abs(a[1]), inf)
+            & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(abs(a[2]), inf)
+    };
+    let alpha = _mm512_set1_pd(c.alpha);
+    // `local_damping`, lane by lane: `signum(v)` (NaN for NaN) where `v != 0` (true for NaN),
+    // else 0; returns the power `((0 + d|v|) + d|v|) + d|v|`.
+    let damp = |f: &mut [__m512d; 3], v: [__m512d; 3]| {
+        let mut power = zero;
+        for k in 0..3 {
+            let d = _mm512_mul_pd(alpha, abs(f[k]));
+            let one = _mm512_set1_pd(1.0);
+            // copysign(1, v): the sign bit of `v` on 1.
+            let sign = _mm512_castsi512_pd(_mm512_or_si512(
+                _mm512_castpd_si512(one),
+                _mm512_and_si512(_mm512_castpd_si512(v[k]), _mm512_set1_epi64(i64::MIN)),
+            ));
+            let nan = _mm512_cmp_pd_mask::<_CMP_UNORD_Q>(v[k], v[k]);
+            let sign = _mm512_mask_mov_pd(sign, nan, _mm512_set1_pd(f64::NAN));
+            let moving = _mm512_cmp_pd_mask::<_CMP_NEQ_UQ>(v[k], zero);
+            let s = _mm512_maskz_mov_pd(moving, sign);
+            f[k] = _mm512_sub_pd(f[k], _mm512_mul_pd(d, s));
+            power = _mm512_add_pd(power, _mm512_mul_pd(d, abs(v[k])));
+        }
+        power
+    };
+    let g = c.gravity.to_array().map(|x| _mm512_set1_pd(x));
+    let (hv, dtv) = (_mm512_set1_pd(h), _mm512_set1_pd(dt));
+    let mut bad = n;
+    // SAFETY: `k0 + 8 <= full <= n`, the length of every slice of `p`.
+    unsafe {
+        for k0 in (0..full).step_by(8) {
+            let (mut f, mut t) = (load8(p.force, k0), load8(p.torque, k0));
+            let (mut v, mut om) = (load8(p.vel, k0), load8(p.omega, k0));
+            let m = _mm512_loadu_pd(p.mass.as_ptr().add(k0));
+            let fg = g.map(|gc| _mm512_mul_pd(gc, m));
+            for k in 0..3 {
+                f[k] = _mm512_add_pd(f[k], fg[k]);
+            }
+            // `fg.dot(v)`: (x x + y y) + z z.
+            let dot = _mm512_add_pd(
+                _mm512_add_pd(_mm512_mul_pd(fg[0], v[0]), _mm512_mul_pd(fg[1], v[1])),
+                _mm512_mul_pd(fg[2], v[2]),
+            );
+            let mut lanes = [0.0; 8];
+            _mm512_storeu_pd(lanes.as_mut_ptr(), dot);
+            for x in lanes {
+                sums.gravity_power += x;
+            }
+            if c.measure_unbalance {
+                let f2 = _mm512_add_pd(
+                    _mm512_add_pd(_mm512_mul_pd(f[0], f[0]), _mm512_mul_pd(f[1], f[1])),
+                    _mm512_mul_pd(f[2], f[2]),
+                );
+                _mm512_storeu_pd(p.net2.as_mut_ptr().add(k0), f2);
+            }
+            let mut x = load8(p.pos, k0);
+            let ok = finite(f) & finite(x);
+            if ok != 0xff {
+                bad = bad.min(k0 + (!ok).trailing_zeros() as usize);
+            }
+            // `local_damping` returns 0 at once for α = 0, leaving `f`: adding that 0 to a sum
+            // that starts at +0 and never falls below it changes no bit, so it is left out.
+            if c.alpha != 0.0 {
+                let (pf, pt) = (damp(&mut f, v), damp(&mut t, om));
+                let (mut a, mut b) = ([0.0; 8], [0.0; 8]);
+                _mm512_storeu_pd(a.as_mut_ptr(), pf);
+                _mm512_storeu_pd(b.as_mut_ptr(), pt);
+                for (pf, pt) in a.into_iter().zip(b) {
+                    sums.local_damping += pf;
+                    sums.local_damping += pt;
+                }
+            }
+            if dt > 0.0 {
+                let hm = _mm512_div_pd(hv, _mm512_loadu_pd(p.inertial_mass.as_ptr().add(k0)));
+                let hi = _mm512_div_pd(hv, _mm512_loadu_pd(p.inertia.as_ptr().add(k0)));
+                let dv = f.map(|fc| _mm512_mul_pd(fc, hm));
+                let dw = t.map(|tc| _mm512_mul_pd(tc, hi));
+                for k in 0..3 {
+                    v[k] = _mm512_add_pd(v[k], dv[k]);
+                    om[k] = _mm512_add_pd(om[k], dw[k]);
+                }
+                if c.look_ahead {
+                    for k in 0..3 {
+                        v[k] = _mm512_mask_add_pd(v[k], ok, v[k], dv[k]);
+                        om[k] = _mm512_mask_add_pd(om[k], ok, om[k], dw[k]);
+                        x[k] = _mm512_mask_add_pd(x[k], ok, x[k], _mm512_mul_pd(v[k], dtv));
+                        f[k] = _mm512_mask_mov_pd(f[k], ok, zero);
+                        t[k] = _mm512_mask_mov_pd(t[k], ok, zero);
+                    }
+                    store8(p.pos, k0, x);
+                }
+                store8(p.vel, k0, v);
+                store8(p.omega, k0, om);
+            }
+            store8(p.force, k0, f);
+            store8(p.torque, k0, t);
+        }
+    }
+    if bad < n {
+        sums.bad = Some(bad);
+    }
+    finish_from(c, p, full, &mut sums);
+    sums
+}
+
 /// Cundall's non-viscous local damping: each component of `f` is reduced by
 /// `alpha |f| sign(v)`. Returns the power it removes, W (≥ 0).
 #[inline]
@@ -76,6 +367,118 @@ pub fn critical_time_step(p: &ParticleSet, grain: &Material, model: &ContactMode
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{RngExt, SeedableRng};
+
+    /// A chunk of `n` particles with random state, and some special values: velocity
+    /// components at `±0`, a NaN force, an infinite position and an infinite velocity.
+    fn chunk(n: usize, seed: u64) -> [Vec<DVec3>; 5] {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut v3 = |scale: f64| {
+            (0..n)
+                .map(|_| {
+                    DVec3::from_array(std::array::from_fn(|_| rng.random_range(-scale..scale)))
+                })
+                .collect::<Vec<_>>()
+        };
+        let (pos, mut force, torque, mut vel, omega) =
+            (v3(1e-2), v3(1.0), v3(1e-3), v3(1e-2), v3(10.0));
+        vel[3].x = 0.0;
+        vel[4].y = -0.0;
+        vel[11] = DVec3::ZERO;
+        force[n - 2].y = f64::NAN;
+        vel[n - 9].z = f64::INFINITY;
+        let mut pos = pos;
+        pos[17].x = f64::INFINITY;
+        [pos, force, torque, vel, omega]
+    }
+
+    fn bits(v: &[DVec3]) -> Vec<[u64; 3]> {
+        v.iter().map(|x| x.to_array().map(f64::to_bits)).collect()
+    }
+
+    /// The AVX-512 pass gives the bits of the one-at-a-time pass, in every mode, with a tail of
+    /// particles past the last eight and special values among them.
+    #[test]
+    fn finish_eight_at_a_time_gives_the_bits_of_one_at_a_time() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::is_x86_feature_detected as has;
+            if !has!("avx512f") {
+                eprintln!("no AVX-512 here: nothing to compare");
+                return;
+            }
+            let n = 45;
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            let mass: Vec<f64> = (0..n).map(|_| rng.random_range(1e-6..1e-5)).collect();
+            let inertial: Vec<f64> = mass.iter().map(|m| m * 100.0).collect();
+            let inertia: Vec<f64> = mass.iter().map(|m| m * 1e-7).collect();
+            for (case, (alpha, dt, look_ahead, measure)) in [
+                (0.0, 1e-6, false, true),
+                (0.7, 1e-6, false, false),
+                (0.0, 1e-6, true, false),
+                (0.7, 1e-6, true, true),
+                (0.7, 0.0, true, true),
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                let c = Finish {
+                    gravity: DVec3::new(0.3, -0.2, -9.81),
+                    alpha,
+                    dt,
+                    look_ahead,
+                    measure_unbalance: measure,
+                };
+                let mut a = chunk(n, case as u64);
+                let mut b = a.clone();
+                let (mut na, mut nb) = (vec![0.0; n], vec![0.0; n]);
+                let run = |s: &mut [Vec<DVec3>; 5], net2: &mut [f64], simd: bool| {
+                    let [pos, force, torque, vel, omega] = s;
+                    let p = FinishChunk {
+                        pos,
+                        force,
+                        torque,
+                        vel,
+                        omega,
+                        mass: &mass,
+                        inertial_mass: &inertial,
+                        inertia: &inertia,
+                        net2,
+                    };
+                    if simd {
+                        // SAFETY: checked above.
+                        unsafe { finish_avx512(&c, p) }
+                    } else {
+                        let mut sums = FinishSums::default();
+                        finish_from(&c, p, 0, &mut sums);
+                        sums
+                    }
+                };
+                let sa = run(&mut a, &mut na, false);
+                let sb = run(&mut b, &mut nb, true);
+                assert_eq!(sa.bad, sb.bad, "case {case}");
+                assert_eq!(sa.bad, Some(17), "case {case}");
+                assert_eq!(
+                    sa.gravity_power.to_bits(),
+                    sb.gravity_power.to_bits(),
+                    "case {case}"
+                );
+                assert_eq!(
+                    sa.local_damping.to_bits(),
+                    sb.local_damping.to_bits(),
+                    "case {case}"
+                );
+                for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+                    assert_eq!(bits(x), bits(y), "case {case}, array {k}");
+                }
+                assert_eq!(
+                    na.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                    nb.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                    "case {case}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn local_damping_opposes_velocity() {

@@ -2,7 +2,7 @@
 
 use crate::dem::contact::law::{ContactHistory, ContactLaw};
 use crate::dem::contact::{ContactSet, PairTotals};
-use crate::dem::integrator::{kick_drift, local_damping};
+use crate::dem::integrator::{Finish, FinishChunk, finish, kick_drift};
 use crate::dem::materials::PairParameters;
 use crate::dem::parallel::{for_each_affine, second_half};
 use crate::dem::particles::{ParticleHandle, ParticleSet};
@@ -288,46 +288,32 @@ impl GatherContext<'_> {
             s.wall_stiffening += cf.stiffening_work;
             s.wall_force_sum += cf.force.length();
         }
-        // The first particle whose force or position is not finite (`n`: none), without a
-        // branch.
-        let mut bad = n;
-        let (dt, h) = (self.dt, 0.5 * self.dt);
-        for k in 0..n {
-            let (mut f, mut t) = (force[k], torque[k]);
-            let (v, om) = (vel[k], omega[k]);
-            let fg = self.gravity * mass[k];
-            f += fg;
-            s.gravity_power += fg.dot(v);
-            if self.measure_unbalance {
-                net2[k] = f.length_squared();
-            }
-            let ok = f.is_finite() && pos[k].is_finite();
-            bad = bad.min(if ok { n } else { k });
-            s.local_damping += local_damping(&mut f, v, self.alpha);
-            s.local_damping += local_damping(&mut t, om, self.alpha);
-            // The second half kick of velocity Verlet, here rather than in a pass of its own:
-            // nothing else reads the particle's velocity in this step.
-            if dt > 0.0 {
-                let (dv, dw) = (f * (h / inertial_mass[k]), t * (h / inertia[k]));
-                vel[k] += dv;
-                omega[k] += dw;
-                if self.look_ahead && ok {
-                    // The next step's first half kick (the same net force, so the same
-                    // increments: `kick_drift`'s bits) and drift; its pair stage sums from +0.
-                    // A particle whose force or position is not finite keeps them, for the
-                    // fault's snapshot.
-                    vel[k] += dv;
-                    omega[k] += dw;
-                    pos[k] += vel[k] * dt;
-                    (f, t) = (DVec3::ZERO, DVec3::ZERO);
-                }
-            }
-            force[k] = f;
-            torque[k] = t;
-        }
-        if bad < n {
-            s.bad = Some(first + bad);
-        }
+        // Then gravity, damping, the second half kick (here rather than in a pass of its own:
+        // nothing else reads the particle's velocity in this step) and, looking ahead, the next
+        // step's first half kick and drift.
+        let done = finish(
+            &Finish {
+                gravity: self.gravity,
+                alpha: self.alpha,
+                dt: self.dt,
+                look_ahead: self.look_ahead,
+                measure_unbalance: self.measure_unbalance,
+            },
+            FinishChunk {
+                pos,
+                force,
+                torque,
+                vel,
+                omega,
+                mass,
+                inertial_mass,
+                inertia,
+                net2: &mut net2[..n],
+            },
+        );
+        s.gravity_power = done.gravity_power;
+        s.local_damping = done.local_damping;
+        s.bad = done.bad.map(|k| first + k);
         s.net_force_sum = if self.measure_unbalance {
             let net = &mut net2[..n];
             // Vectorised roots, then the sum in particle order.

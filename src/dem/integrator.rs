@@ -91,8 +91,25 @@ pub struct FinishSums {
 /// next step's first half kick (the same increment, as [`kick_drift`] makes it) and drift, for
 /// every particle whose force and position are finite (the others keep them, for a fault's
 /// snapshot). Where the CPU has AVX-512 and the pair stage uses it, eight particles at a time,
-/// with the same bits.
+/// with the same bits (a NaN, where one arises, in the same place, though not always with the
+/// same sign: Rust fixes no NaN's bits).
+///
+/// # Panics
+/// If the slices of `p` do not all have one entry per particle.
 pub fn finish(c: &Finish, p: FinishChunk) -> FinishSums {
+    let n = p.force.len();
+    assert!(
+        [p.pos.len(), p.torque.len(), p.vel.len(), p.omega.len()]
+            .into_iter()
+            .chain([
+                p.mass.len(),
+                p.inertial_mass.len(),
+                p.inertia.len(),
+                p.net2.len()
+            ])
+            .all(|len| len == n),
+        "one entry per particle in every slice of the chunk"
+    );
     #[cfg(target_arch = "x86_64")]
     if crate::dem::contact::kernel() == "avx512" {
         // SAFETY: the pair stage takes its AVX-512 build only where the CPU runs it (F, VL).
@@ -207,7 +224,7 @@ unsafe fn store8(v: &mut [DVec3], k0: usize, c: [std::arch::x86_64::__m512d; 3])
 /// [`finish_from`] lane by lane, and its sums in particle order.
 ///
 /// # Safety
-/// The CPU must support AVX-512 F.
+/// The CPU must support AVX-512 F, and every slice of `p` must have `p.force.len()` entries.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn finish_avx512(c: &Finish, p: FinishChunk) -> FinishSums {
@@ -370,7 +387,8 @@ mod tests {
     use rand::{RngExt, SeedableRng};
 
     /// A chunk of `n` particles with random state, and some special values: velocity
-    /// components at `±0`, a NaN force, an infinite position and an infinite velocity.
+    /// components at `±0` and NaN, a force of `±0`, a NaN force, an infinite position, an
+    /// infinite velocity and a spin of −∞.
     fn chunk(n: usize, seed: u64) -> [Vec<DVec3>; 5] {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut v3 = |scale: f64| {
@@ -380,11 +398,14 @@ mod tests {
                 })
                 .collect::<Vec<_>>()
         };
-        let (pos, mut force, torque, mut vel, omega) =
+        let (pos, mut force, torque, mut vel, mut omega) =
             (v3(1e-2), v3(1.0), v3(1e-3), v3(1e-2), v3(10.0));
+        omega[20].y = f64::NEG_INFINITY;
         vel[3].x = 0.0;
         vel[4].y = -0.0;
         vel[11] = DVec3::ZERO;
+        vel[5].x = f64::NAN;
+        force[9] = DVec3::new(-0.0, 0.0, -0.0);
         force[n - 2].y = f64::NAN;
         vel[n - 9].z = f64::INFINITY;
         let mut pos = pos;
@@ -392,8 +413,117 @@ mod tests {
         [pos, force, torque, vel, omega]
     }
 
-    fn bits(v: &[DVec3]) -> Vec<[u64; 3]> {
-        v.iter().map(|x| x.to_array().map(f64::to_bits)).collect()
+    /// The same value to the bit, or both NaN (whose sign x86 takes from whichever operand the
+    /// compiler put first).
+    fn same(a: f64, b: f64) -> bool {
+        a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())
+    }
+
+    fn same_all(a: &[DVec3], b: &[DVec3]) -> bool {
+        a.len() == b.len()
+            && a.iter()
+                .zip(b)
+                .all(|(x, y)| (0..3).all(|c| same(x[c], y[c])))
+    }
+
+    /// Both passes over the chunk `s` (and `net2`), the one-at-a-time one or the AVX-512 one.
+    #[cfg(target_arch = "x86_64")]
+    fn run_pass(
+        c: &Finish,
+        s: &mut [Vec<DVec3>; 5],
+        masses: &[Vec<f64>; 3],
+        net2: &mut [f64],
+        simd: bool,
+    ) -> FinishSums {
+        let [pos, force, torque, vel, omega] = s;
+        let p = FinishChunk {
+            pos,
+            force,
+            torque,
+            vel,
+            omega,
+            mass: &masses[0],
+            inertial_mass: &masses[1],
+            inertia: &masses[2],
+            net2,
+        };
+        if simd {
+            // SAFETY: the callers check for AVX-512 F; the slices have one entry per particle.
+            unsafe { finish_avx512(c, p) }
+        } else {
+            let mut sums = FinishSums::default();
+            finish_from(c, p, 0, &mut sums);
+            sums
+        }
+    }
+
+    /// Random chunks of 7 to 64 particles with special values (±0, ±∞, NaN, subnormals, huge)
+    /// anywhere, in random modes: the AVX-512 pass gives what the one-at-a-time pass gives.
+    #[test]
+    fn finish_eight_at_a_time_agrees_on_random_chunks_with_special_values() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !std::arch::is_x86_feature_detected!("avx512f") {
+                eprintln!("no AVX-512 here: nothing to compare");
+                return;
+            }
+            let specials = [
+                0.0,
+                -0.0,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::NAN,
+                5e-324,
+                1e308,
+            ];
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(99);
+            for case in 0..2000 {
+                let n = [7, 8, 13, 16, 24, 45, 64][case % 7];
+                let rare = [0.0, 0.02, 0.1, 0.5][case / 7 % 4];
+                let mut v3 = |scale: f64| -> Vec<DVec3> {
+                    (0..n)
+                        .map(|_| {
+                            DVec3::from_array(std::array::from_fn(|_| {
+                                if rng.random_bool(rare) {
+                                    specials[rng.random_range(0..specials.len())]
+                                } else {
+                                    rng.random_range(-scale..scale)
+                                }
+                            }))
+                        })
+                        .collect()
+                };
+                let s = [v3(1e-2), v3(1.0), v3(1e-3), v3(1e-2), v3(10.0)];
+                let mass: Vec<f64> = (0..n).map(|_| rng.random_range(1e-6..1e-5)).collect();
+                let masses = [
+                    mass.clone(),
+                    mass.iter().map(|m| m * 100.0).collect(),
+                    mass.iter().map(|m| m * 1e-7).collect(),
+                ];
+                let c = Finish {
+                    gravity: [
+                        DVec3::new(0.0, 0.0, -9.81),
+                        DVec3::new(0.3, -0.2, -9.81),
+                        DVec3::ZERO,
+                    ][rng.random_range(0..3)],
+                    alpha: [0.0, -0.0, 0.7, f64::NAN][rng.random_range(0..4)],
+                    dt: [1e-6, 0.0, f64::NAN][rng.random_range(0..3)],
+                    look_ahead: rng.random_bool(0.5),
+                    measure_unbalance: rng.random_bool(0.5),
+                };
+                let (mut a, mut b) = (s.clone(), s);
+                let (mut na, mut nb) = (vec![0.0; n], vec![0.0; n]);
+                let sa = run_pass(&c, &mut a, &masses, &mut na, false);
+                let sb = run_pass(&c, &mut b, &masses, &mut nb, true);
+                assert_eq!(sa.bad, sb.bad, "case {case}");
+                assert!(same(sa.gravity_power, sb.gravity_power), "case {case}");
+                assert!(same(sa.local_damping, sb.local_damping), "case {case}");
+                for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+                    assert!(same_all(x, y), "case {case}, array {k}");
+                }
+                assert!(na.iter().zip(&nb).all(|(x, y)| same(*x, *y)), "case {case}");
+            }
+        }
     }
 
     /// The AVX-512 pass gives the bits of the one-at-a-time pass, in every mode, with a tail of
@@ -432,50 +562,17 @@ mod tests {
                 let mut a = chunk(n, case as u64);
                 let mut b = a.clone();
                 let (mut na, mut nb) = (vec![0.0; n], vec![0.0; n]);
-                let run = |s: &mut [Vec<DVec3>; 5], net2: &mut [f64], simd: bool| {
-                    let [pos, force, torque, vel, omega] = s;
-                    let p = FinishChunk {
-                        pos,
-                        force,
-                        torque,
-                        vel,
-                        omega,
-                        mass: &mass,
-                        inertial_mass: &inertial,
-                        inertia: &inertia,
-                        net2,
-                    };
-                    if simd {
-                        // SAFETY: checked above.
-                        unsafe { finish_avx512(&c, p) }
-                    } else {
-                        let mut sums = FinishSums::default();
-                        finish_from(&c, p, 0, &mut sums);
-                        sums
-                    }
-                };
-                let sa = run(&mut a, &mut na, false);
-                let sb = run(&mut b, &mut nb, true);
+                let masses = [mass.clone(), inertial.clone(), inertia.clone()];
+                let sa = run_pass(&c, &mut a, &masses, &mut na, false);
+                let sb = run_pass(&c, &mut b, &masses, &mut nb, true);
                 assert_eq!(sa.bad, sb.bad, "case {case}");
                 assert_eq!(sa.bad, Some(17), "case {case}");
-                assert_eq!(
-                    sa.gravity_power.to_bits(),
-                    sb.gravity_power.to_bits(),
-                    "case {case}"
-                );
-                assert_eq!(
-                    sa.local_damping.to_bits(),
-                    sb.local_damping.to_bits(),
-                    "case {case}"
-                );
+                assert!(same(sa.gravity_power, sb.gravity_power), "case {case}");
+                assert!(same(sa.local_damping, sb.local_damping), "case {case}");
                 for (k, (x, y)) in a.iter().zip(&b).enumerate() {
-                    assert_eq!(bits(x), bits(y), "case {case}, array {k}");
+                    assert!(same_all(x, y), "case {case}, array {k}");
                 }
-                assert_eq!(
-                    na.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
-                    nb.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
-                    "case {case}"
-                );
+                assert!(na.iter().zip(&nb).all(|(x, y)| same(*x, *y)), "case {case}");
             }
         }
     }

@@ -457,6 +457,30 @@ mod tests {
         }
     }
 
+    /// Runs both passes on the chunk `s` and asserts that they agree on every value (NaN as
+    /// NaN) and on the first bad particle, which it returns.
+    #[cfg(target_arch = "x86_64")]
+    fn both_passes_agree(
+        c: &Finish,
+        s: [Vec<DVec3>; 5],
+        masses: &[Vec<f64>; 3],
+        case: usize,
+    ) -> Option<usize> {
+        let n = s[0].len();
+        let (mut a, mut b) = (s.clone(), s);
+        let (mut na, mut nb) = (vec![0.0; n], vec![0.0; n]);
+        let sa = run_pass(c, &mut a, masses, &mut na, false);
+        let sb = run_pass(c, &mut b, masses, &mut nb, true);
+        assert_eq!(sa.bad, sb.bad, "case {case}");
+        assert!(same(sa.gravity_power, sb.gravity_power), "case {case}");
+        assert!(same(sa.local_damping, sb.local_damping), "case {case}");
+        for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+            assert!(same_all(x, y), "case {case}, array {k}");
+        }
+        assert!(na.iter().zip(&nb).all(|(x, y)| same(*x, *y)), "case {case}");
+        sa.bad
+    }
+
     /// Random chunks of 7 to 64 particles with special values (±0, ±∞, NaN, subnormals, huge)
     /// anywhere, in random modes: the AVX-512 pass gives what the one-at-a-time pass gives.
     #[test]
@@ -511,17 +535,7 @@ mod tests {
                     look_ahead: rng.random_bool(0.5),
                     measure_unbalance: rng.random_bool(0.5),
                 };
-                let (mut a, mut b) = (s.clone(), s);
-                let (mut na, mut nb) = (vec![0.0; n], vec![0.0; n]);
-                let sa = run_pass(&c, &mut a, &masses, &mut na, false);
-                let sb = run_pass(&c, &mut b, &masses, &mut nb, true);
-                assert_eq!(sa.bad, sb.bad, "case {case}");
-                assert!(same(sa.gravity_power, sb.gravity_power), "case {case}");
-                assert!(same(sa.local_damping, sb.local_damping), "case {case}");
-                for (k, (x, y)) in a.iter().zip(&b).enumerate() {
-                    assert!(same_all(x, y), "case {case}, array {k}");
-                }
-                assert!(na.iter().zip(&nb).all(|(x, y)| same(*x, *y)), "case {case}");
+                both_passes_agree(&c, s, &masses, case);
             }
         }
     }
@@ -559,20 +573,9 @@ mod tests {
                     look_ahead,
                     measure_unbalance: measure,
                 };
-                let mut a = chunk(n, case as u64);
-                let mut b = a.clone();
-                let (mut na, mut nb) = (vec![0.0; n], vec![0.0; n]);
                 let masses = [mass.clone(), inertial.clone(), inertia.clone()];
-                let sa = run_pass(&c, &mut a, &masses, &mut na, false);
-                let sb = run_pass(&c, &mut b, &masses, &mut nb, true);
-                assert_eq!(sa.bad, sb.bad, "case {case}");
-                assert_eq!(sa.bad, Some(17), "case {case}");
-                assert!(same(sa.gravity_power, sb.gravity_power), "case {case}");
-                assert!(same(sa.local_damping, sb.local_damping), "case {case}");
-                for (k, (x, y)) in a.iter().zip(&b).enumerate() {
-                    assert!(same_all(x, y), "case {case}, array {k}");
-                }
-                assert!(na.iter().zip(&nb).all(|(x, y)| same(*x, *y)), "case {case}");
+                let bad = both_passes_agree(&c, chunk(n, case as u64), &masses, case);
+                assert_eq!(bad, Some(17), "case {case}");
             }
         }
     }

@@ -187,20 +187,16 @@ struct GatherContext<'a> {
     laws: &'a [Option<ContactLaw>; MAX_WALLS],
     contacts: &'a ContactSet,
     candidates: &'a WallCandidates,
-    gravity: DVec3,
-    alpha: f64,
-    /// Time step, s (0 when the forces are only evaluated: no kick).
-    dt: f64,
-    /// Sum the particles' net force magnitudes (for [`StepReport::unbalanced_ratio`]).
-    measure_unbalance: bool,
-    /// Also do the next step's first half kick and drift ([`World::look_ahead`]).
-    look_ahead: bool,
+    /// Gravity, damping, the time step (0 when the forces are only evaluated: no kick), the
+    /// look-ahead ([`World::look_ahead`]) and whether the net force magnitudes are summed (for
+    /// [`StepReport::unbalanced_ratio`]).
+    finish: Finish,
 }
 
 impl GatherContext<'_> {
     /// Net force and torque on the particles of chunk `c` (pairs, walls, gravity, local
     /// damping), written to `force` and `torque`, and the second half kick of `vel` and
-    /// `omega`. With [`GatherContext::look_ahead`], then the next step's first half kick and
+    /// `omega`. With [`Finish::look_ahead`], then the next step's first half kick and
     /// the drift of `pos`, and `force` and `torque` cleared to `+0` for the next pair stage
     /// instead. The chunk's wall contacts of the last step are `old`; this step's are pushed
     /// to `new`, in the same order (particle, then wall). Returns the chunk's sums.
@@ -269,7 +265,18 @@ impl GatherContext<'_> {
                 ContactHistory::default()
             };
             let law = self.laws[wi].as_ref().expect("one law per wall");
-            let (cf, branch) = wall_contact(w, law, normal, overlap, r, v, om, mi, &mut h, self.dt);
+            let (cf, branch) = wall_contact(
+                w,
+                law,
+                normal,
+                overlap,
+                r,
+                v,
+                om,
+                mi,
+                &mut h,
+                self.finish.dt,
+            );
             force[k] += cf.force;
             torque[k] += branch.cross(cf.force) + cf.rolling_torque;
             new.push(WallContact {
@@ -292,13 +299,7 @@ impl GatherContext<'_> {
         // nothing else reads the particle's velocity in this step) and, looking ahead, the next
         // step's first half kick and drift.
         let done = finish(
-            &Finish {
-                gravity: self.gravity,
-                alpha: self.alpha,
-                dt: self.dt,
-                look_ahead: self.look_ahead,
-                measure_unbalance: self.measure_unbalance,
-            },
+            &self.finish,
             FinishChunk {
                 pos,
                 force,
@@ -314,7 +315,7 @@ impl GatherContext<'_> {
         s.gravity_power = done.gravity_power;
         s.local_damping = done.local_damping;
         s.bad = done.bad.map(|k| first + k);
-        s.net_force_sum = if self.measure_unbalance {
+        s.net_force_sum = if self.finish.measure_unbalance {
             let net = &mut net2[..n];
             // Vectorised roots, then the sum in particle order.
             net.iter_mut().for_each(|f2| *f2 = f2.sqrt());
@@ -605,11 +606,13 @@ impl World {
             laws: &laws,
             contacts: &self.contacts,
             candidates: &self.wall_candidates,
-            gravity: self.solver.gravity,
-            alpha: self.solver.local_damping,
-            dt,
-            measure_unbalance: !self.skip_unbalance,
-            look_ahead,
+            finish: Finish {
+                gravity: self.solver.gravity,
+                alpha: self.solver.local_damping,
+                dt,
+                look_ahead,
+                measure_unbalance: !self.skip_unbalance,
+            },
         };
         let chunks: Vec<_> = pos
             .chunks_mut(PARTICLE_CHUNK)

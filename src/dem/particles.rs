@@ -1,6 +1,7 @@
 //! Struct-of-arrays particle state with stable ids that survive insertion and removal.
 
 use crate::math::DVec3;
+use rayon::prelude::*;
 
 /// Stable identity of a particle: never reused within a run, survives reordering,
 /// insertion and removal (contact history and random streams are keyed by it).
@@ -76,8 +77,8 @@ impl ParticleSet {
 
     /// New particle `k` is old particle `order[k]`, in every array.
     fn select(&mut self, order: &[usize]) {
-        fn apply<T: Copy>(v: &mut Vec<T>, order: &[usize]) {
-            *v = order.iter().map(|&k| v[k]).collect();
+        fn apply<T: Copy + Send + Sync>(v: &mut Vec<T>, order: &[usize]) {
+            *v = order.par_iter().map(|&k| v[k]).collect();
         }
         apply(&mut self.id, order);
         apply(&mut self.pos, order);
@@ -90,20 +91,28 @@ impl ParticleSet {
         apply(&mut self.generation, order);
     }
 
-    /// The order that sorts the particles along a Morton (Z-order) curve through cells of
-    /// about one mean diameter: particles close in space end up close in memory, so the pair
-    /// and gather stages read particle data from nearby cache lines. Ties keep index order.
+    /// The order that sorts the particles by cells of about one mean diameter, in rows: slices
+    /// across the sample's longest side in turn, each slice row by row along its longer side
+    /// (lexicographic in (longest, shortest, middle) cell index). Particles close in space end
+    /// up close in memory, and every neighbour of a particle lies at most about one slice
+    /// ahead of it or behind it, so the pair stage, which runs through the particles in order,
+    /// reads its neighbours' data from a window one slice deep that moves along with it and
+    /// reads each line from memory once a step. (A Morton curve, used before, keeps most
+    /// neighbours nearer but puts a few percent of them far away, at the jumps of the curve,
+    /// where each is a miss; docs/performance.md.) Rows along the middle side rather than the
+    /// shortest keep the particles that touch the walls across the rows together. Ties keep
+    /// index order.
     pub fn spatial_order(&self) -> Vec<usize> {
         self.spatial_order_split(0, 0.0)
     }
 
     /// [`ParticleSet::spatial_order`] in two halves: the first `split` particles are those
-    /// lowest along the sample's longest side, the others follow, each half along its own
-    /// Morton curve. The particles of each half within `reach` (m) of the other half along
-    /// that side come next to the split, so that the two threads of a step, each with a half,
-    /// read and write each other's particles in one run of cache lines either side of it
-    /// instead of in lines spread over the other's whole share. Ties keep index order; a
-    /// `split` of 0 or past the last particle gives the plain Morton order.
+    /// lowest along the sample's longest side, the others follow, each half in its own rows.
+    /// The particles of each half within `reach` (m) of the other half along that side come
+    /// next to the split, so that the two threads of a step, each with a half, read and write
+    /// each other's particles in one run of cache lines either side of it instead of in lines
+    /// spread over the other's whole share. Ties keep index order; a `split` of 0 or past the
+    /// last particle gives the plain order.
     pub fn spatial_order_split(&self, split: usize, reach: f64) -> Vec<usize> {
         let n = self.len();
         if n == 0 {
@@ -118,36 +127,24 @@ impl ParticleSet {
             .iter()
             .fold(DVec3::splat(f64::NEG_INFINITY), |a, &x| a.max(x));
         let cell = 2.0 * self.radius.iter().sum::<f64>() / n as f64;
-        let spread = |v: u64| {
-            // The low 20 bits of `v`, two zero bits between each.
-            let mut x = v & 0xf_ffff;
-            x = (x | x << 32) & 0x1f_0000_0000_ffff;
-            x = (x | x << 16) & 0x1f_0000_ff00_00ff;
-            x = (x | x << 8) & 0x100f_00f0_0f00_f00f;
-            x = (x | x << 4) & 0x10c3_0c30_c30c_30c3;
-            (x | x << 2) & 0x1249_2492_4924_9249
-        };
-        // A place on the curve in the low 60 bits, below the particle's group (far side of the
-        // first half, near side, near side of the second half, far side): 16 bytes a particle
-        // with its index, as the plain curve's order took.
+        // The axes from the longest side to the shortest (ties in axis order).
+        let extent = hi - lo;
+        let mut axes = [0usize, 1, 2];
+        axes.sort_by(|&a, &b| extent[b].total_cmp(&extent[a]));
+        let [longest, middle, shortest] = axes;
+        // The cell's place in the rows in the low 60 bits, 20 bits an axis, below the
+        // particle's group (far side of the first half, near side, near side of the second
+        // half, far side): 16 bytes a particle with its index.
         let key = |x: DVec3, group: u8| {
             let c = ((x - lo) / cell)
                 .max(DVec3::ZERO)
                 .min(DVec3::splat(1_048_575.0));
-            let curve = spread(c.x as u64) | spread(c.y as u64) << 1 | spread(c.z as u64) << 2;
-            (group as u64) << 60 | curve
+            let place = (c[longest] as u64) << 40 | (c[shortest] as u64) << 20 | c[middle] as u64;
+            (group as u64) << 60 | place
         };
         let mut group = vec![0u8; n];
         if split > 0 && split < n {
-            let extent = hi - lo;
-            let axis = if extent.x >= extent.y && extent.x >= extent.z {
-                0
-            } else if extent.y >= extent.z {
-                1
-            } else {
-                2
-            };
-            let along = |k: u32| self.pos[k as usize][axis];
+            let along = |k: u32| self.pos[k as usize][longest];
             let by_side = |a: &u32, b: &u32| along(*a).total_cmp(&along(*b)).then(a.cmp(b));
             let mut side: Vec<u32> = (0..n as u32).collect();
             side.select_nth_unstable_by(split, by_side);
@@ -165,11 +162,13 @@ impl ParticleSet {
             }
         }
         let mut order: Vec<(u64, u32)> = (0..n)
+            .into_par_iter()
             .map(|k| (key(self.pos[k], group[k]), k as u32))
             .collect();
         drop(group);
-        order.sort_unstable();
-        order.into_iter().map(|(_, k)| k as usize).collect()
+        // No two entries are equal (each holds its index): the same order on any threads.
+        order.par_sort_unstable();
+        order.into_par_iter().map(|(_, k)| k as usize).collect()
     }
 
     /// Sets each particle's inertial mass to `max(m, m_min)` where `m_min` is the mass a sphere
@@ -269,15 +268,26 @@ mod tests {
     }
 
     #[test]
-    fn spatial_order_follows_the_z_curve() {
+    fn spatial_order_runs_in_rows_across_the_longest_side() {
         let mut p = ParticleSet::default();
-        // A 2 × 2 × 2 block of unit cells, pushed in reverse Z order.
-        for k in (0..8).rev() {
-            let c = DVec3::new((k & 1) as f64, (k >> 1 & 1) as f64, (k >> 2) as f64);
-            p.push(c * 2.0 + DVec3::splat(0.5), 0.5, 1.0);
+        // A block of 4 × 3 × 2 unit cells (x longest, then y, then z), pushed in a scrambled
+        // order: one particle at the centre of each cell.
+        let cells: Vec<[usize; 3]> = (0..24).map(|k| [k % 4, k / 4 % 3, k / 12]).collect();
+        let pushed: Vec<usize> = (0..24).map(|k| (k * 7 + 5) % 24).collect();
+        for &k in &pushed {
+            let [x, y, z] = cells[k];
+            p.push(
+                DVec3::new(x as f64, y as f64, z as f64) + DVec3::splat(0.5),
+                0.5,
+                1.0,
+            );
         }
         let order = p.spatial_order();
-        assert_eq!(order, vec![7, 6, 5, 4, 3, 2, 1, 0]);
+        // Slices across x in turn; in each, the rows along y, one z after the other.
+        let place: Vec<[usize; 3]> = order.iter().map(|&k| cells[pushed[k]]).collect();
+        let mut expected = cells.clone();
+        expected.sort_by_key(|&[x, y, z]| (x, z, y));
+        assert_eq!(place, expected);
         let ids = p.id.clone();
         p.permute(&order);
         assert_eq!(p.id, order.iter().map(|&k| ids[k]).collect::<Vec<_>>());

@@ -526,8 +526,8 @@ impl World {
         let reach = 2.0 * self.particles.radius_range().1 + self.contacts.skin;
         let order = self.particles.spatial_order_split(split, reach);
         self.particles.permute(&order);
-        self.force = order.iter().map(|&k| self.force[k]).collect();
-        self.torque = order.iter().map(|&k| self.torque[k]).collect();
+        self.force = order.par_iter().map(|&k| self.force[k]).collect();
+        self.torque = order.par_iter().map(|&k| self.torque[k]).collect();
         let mut new_index = vec![None; order.len()];
         for (new, &old) in order.iter().enumerate() {
             new_index[old] = Some(new as u32);

@@ -124,16 +124,17 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
         .map(|l| {
             let cell = top * 0.5f64.powi(l as i32);
             let members: Vec<u32> = (0..n as u32)
+                .into_par_iter()
                 .filter(|&i| depth[i as usize] as usize == l)
                 .collect();
             let member_cells: Vec<[i64; 3]> = members
-                .iter()
+                .par_iter()
                 .map(|&i| grid_cell(pos[i as usize], cell))
                 .collect();
             let slots = Slots::for_cells(&member_cells);
             let size = slots.len();
             let mut start = vec![0u32; size + 1];
-            let keys: Vec<usize> = member_cells.iter().map(|&c| slots.of(c)).collect();
+            let keys: Vec<usize> = member_cells.par_iter().map(|&c| slots.of(c)).collect();
             for &k in &keys {
                 start[k + 1] += 1;
             }
@@ -153,8 +154,8 @@ pub fn find_pairs(pos: &[DVec3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
                 slots,
                 start,
                 cells,
-                pos: items.iter().map(|&i| pos[i as usize]).collect(),
-                radius: items.iter().map(|&i| radius[i as usize]).collect(),
+                pos: items.par_iter().map(|&i| pos[i as usize]).collect(),
+                radius: items.par_iter().map(|&i| radius[i as usize]).collect(),
                 items,
             }
         })

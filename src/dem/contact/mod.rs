@@ -644,8 +644,8 @@ impl ContactSet {
 
         let pairs = detection::find_pairs(&particles.pos, &particles.radius, self.skin);
         debug_assert!(pairs.is_sorted(), "the index needs pairs sorted by (i, j)");
-        self.i = pairs.iter().map(|p| p.0).collect();
-        self.j = pairs.iter().map(|p| p.1).collect();
+        self.i = pairs.par_iter().map(|p| p.0).collect();
+        self.j = pairs.par_iter().map(|p| p.1).collect();
         let np = pairs.len();
         drop(pairs);
         (self.first_start, self.second_start, self.second) =
@@ -662,13 +662,21 @@ impl ContactSet {
         // entry of a pair wins, so the entries are written last to first; they come in the old
         // list's order, which the spatial sort keeps nearly as it was, so the writes run
         // through the new list nearly in order.
+        // The searches in parallel (the two index lists then go, so the peak memory does not
+        // grow), the writes in order.
+        let at: Vec<u32> = kept_i
+            .par_iter()
+            .zip(&kept_j)
+            .map(|(&a, &b)| position((a, b)).map_or(u32::MAX, |p| p as u32))
+            .collect();
+        drop((kept_i, kept_j));
         self.spring = vec![Spring::default(); np];
-        for ((&a, &b), &spring) in kept_i.iter().zip(&kept_j).zip(&kept_spring).rev() {
-            if let Some(p) = position((a, b)) {
-                self.spring[p] = spring;
+        for (&p, &spring) in at.iter().zip(&kept_spring).rev() {
+            if p != u32::MAX {
+                self.spring[p as usize] = spring;
             }
         }
-        drop((kept_i, kept_j, kept_spring));
+        drop((at, kept_spring));
         // The stable sort keeps the first entry of each pair first.
         let mut found: Vec<(usize, ContactHistory)> = extras
             .iter()

@@ -14,8 +14,8 @@ use std::time::{Duration, Instant};
 /// Particles per parallel work unit of the per-particle stages; fixed so every sum is
 /// taken in the same order on any number of threads.
 pub const PARTICLE_CHUNK: usize = 512;
-/// Worlds of at least one chunk of particles are sorted along a space-filling curve at each
-/// Verlet-list rebuild. Small worlds would fit the caches unsorted, but their pairs then reach
+/// Worlds of at least one chunk of particles are sorted in space ([`ParticleSet::spatial_order`])
+/// at each Verlet-list rebuild. Small worlds would fit the caches unsorted, but their pairs then reach
 /// across the whole list: on 2 threads most of their particles had pairs in both threads'
 /// shares, whose sums are made again after the pair stage.
 pub const SORT_MIN_PARTICLES: usize = PARTICLE_CHUNK;
@@ -387,8 +387,8 @@ pub struct World {
     /// drift.
     #[serde(skip)]
     ahead: bool,
-    /// Particles are sorted along a space-filling curve at each Verlet rebuild when there are
-    /// at least this many ([`SORT_MIN_PARTICLES`] by default; `usize::MAX` never sorts).
+    /// Particles are sorted in space ([`ParticleSet::spatial_order`]) at each Verlet rebuild
+    /// when there are at least this many ([`SORT_MIN_PARTICLES`] by default; `usize::MAX` never sorts).
     pub spatial_sort_min: usize,
     /// Scratch of the gather, rewritten every step.
     #[serde(skip)]
@@ -483,7 +483,7 @@ impl World {
     }
 
     /// Rebuilds the Verlet list when a particle has used up half the skin (or the set changed),
-    /// sorting the particles along a space-filling curve first when there are at least
+    /// sorting the particles in space first ([`ParticleSet::spatial_order`]) when there are at least
     /// `spatial_sort_min` (fragments are appended at the end, and would otherwise scatter
     /// the memory accesses of every stage).
     ///

@@ -94,10 +94,10 @@ impl ParticleSet {
     /// The order that sorts the particles by cells of about one mean diameter, in rows: slices
     /// across the sample's longest side in turn, each slice row by row along its longer side
     /// (lexicographic in (longest, shortest, middle) cell index). Particles close in space end
-    /// up close in memory, and every neighbour of a particle lies at most about one slice
-    /// ahead of it or behind it, so the pair stage, which runs through the particles in order,
-    /// reads its neighbours' data from a window one slice deep that moves along with it and
-    /// reads each line from memory once a step. (A Morton curve, used before, keeps most
+    /// up close in memory, and every neighbour of a particle lies within a slice or two of it
+    /// (as far as a pair reaches), so the pair stage, which runs through the particles in
+    /// order, reads its neighbours' data from a window that moves along with it and reads each
+    /// line from memory about once a step. (A Morton curve, used before, keeps most
     /// neighbours nearer but puts a few percent of them far away, at the jumps of the curve,
     /// where each is a miss; docs/performance.md.) Rows along the middle side rather than the
     /// shortest keep the particles that touch the walls across the rows together. Ties keep

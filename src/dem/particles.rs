@@ -99,8 +99,9 @@ impl ParticleSet {
     /// order, reads its neighbours' data from a window that moves along with it and reads each
     /// line from memory about once a step. (A Morton curve, used before, keeps most
     /// neighbours nearer but puts a few percent of them far away, at the jumps of the curve,
-    /// where each is a miss; docs/performance.md.) Rows along the middle side rather than the
-    /// shortest keep the particles that touch the walls across the rows together. Ties keep
+    /// where each is a miss; docs/performance.md.) The rows run along the middle side, not the
+    /// shortest, so that the particles on the walls at the ends of the shortest side (a bed's
+    /// bottom and platen) come in a few runs of each slice instead of in every row. Ties keep
     /// index order.
     pub fn spatial_order(&self) -> Vec<usize> {
         self.spatial_order_split(0, 0.0)

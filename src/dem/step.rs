@@ -14,10 +14,11 @@ use std::time::{Duration, Instant};
 /// Particles per parallel work unit of the per-particle stages; fixed so every sum is
 /// taken in the same order on any number of threads.
 pub const PARTICLE_CHUNK: usize = 512;
-/// Worlds of at least one chunk of particles are sorted in space ([`ParticleSet::spatial_order`])
-/// at each Verlet-list rebuild. Small worlds would fit the caches unsorted, but their pairs then reach
-/// across the whole list: on 2 threads most of their particles had pairs in both threads'
-/// shares, whose sums are made again after the pair stage.
+/// Worlds of at least one chunk of particles are sorted in space
+/// ([`ParticleSet::spatial_order`]) at each Verlet-list rebuild. Small worlds would fit the
+/// caches unsorted, but their pairs then reach across the whole list: on 2 threads most of
+/// their particles had pairs in both threads' shares, whose sums are made again after the pair
+/// stage.
 pub const SORT_MIN_PARTICLES: usize = PARTICLE_CHUNK;
 /// Most walls a world may have.
 pub const MAX_WALLS: usize = 8;
@@ -388,7 +389,8 @@ pub struct World {
     #[serde(skip)]
     ahead: bool,
     /// Particles are sorted in space ([`ParticleSet::spatial_order`]) at each Verlet rebuild
-    /// when there are at least this many ([`SORT_MIN_PARTICLES`] by default; `usize::MAX` never sorts).
+    /// when there are at least this many ([`SORT_MIN_PARTICLES`] by default; `usize::MAX`
+    /// never sorts).
     pub spatial_sort_min: usize,
     /// Scratch of the gather, rewritten every step.
     #[serde(skip)]
@@ -483,8 +485,8 @@ impl World {
     }
 
     /// Rebuilds the Verlet list when a particle has used up half the skin (or the set changed),
-    /// sorting the particles in space first ([`ParticleSet::spatial_order`]) when there are at least
-    /// `spatial_sort_min` (fragments are appended at the end, and would otherwise scatter
+    /// sorting the particles in space first ([`ParticleSet::spatial_order`]) when there are at
+    /// least `spatial_sort_min` (fragments are appended at the end, and would otherwise scatter
     /// the memory accesses of every stage).
     ///
     /// The wall candidates follow each rebuild, and are made again when a wall has moved half

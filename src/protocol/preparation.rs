@@ -87,9 +87,9 @@ pub fn random_placement<R: Rng + ?Sized>(
 /// Grows every radius from `start_scale` to 1 over `steps` time steps (masses are those of the
 /// full size throughout), rebuilding the contact list whenever the growth could use up the
 /// part of the skin reserved for it. `full_radius_by_id[id]` (m) is the full radius of the
-/// grain with id `id`: the world orders its particles in space already when
-/// it is built and again at its rebuilds ([`World::spatial_sort_min`]), so no order of the
-/// particles is a safe key. `before_step` runs before every step (the servo).
+/// grain with id `id`: the world orders its particles in space already when it is built and
+/// again at its rebuilds ([`World::spatial_sort_min`]), so no order of the particles is a safe
+/// key. `before_step` runs before every step (the servo).
 pub fn grow_radii(
     w: &mut World,
     full_radius_by_id: &[f64],

@@ -111,7 +111,7 @@ pub fn finish(c: &Finish, p: FinishChunk) -> FinishSums {
         "one entry per particle in every slice of the chunk"
     );
     #[cfg(target_arch = "x86_64")]
-    if crate::dem::contact::kernel() == "avx512" {
+    if crate::dem::contact::kernel_is_avx512() {
         // SAFETY: the pair stage takes its AVX-512 build only where the CPU runs it (F, VL).
         return unsafe { finish_avx512(c, p) };
     }

@@ -268,6 +268,15 @@ pub fn kernel() -> &'static str {
     Isa::best().name()
 }
 
+/// Whether the pair stage uses its AVX-512 build (so the CPU runs AVX-512 F and VL), for the
+/// per-particle passes that follow its choice.
+pub fn kernel_is_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return Isa::best() == Isa::Avx512;
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 type L = [f64; LANES];
 
 /// Inputs and outputs of one block of pairs, one array per scalar (SI units).

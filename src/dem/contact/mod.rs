@@ -13,7 +13,7 @@ use crate::dem::particles::{ParticleHandle, ParticleSet};
 use crate::dem::step::PARTICLE_CHUNK;
 use crate::math::DVec3;
 use lanes::Chunk;
-pub use lanes::{check_kernel_choice, kernel};
+pub use lanes::{check_kernel_choice, kernel, kernel_is_avx512};
 use law::{ContactForce, ContactHistory, ContactKinematics, ContactLaw};
 use rayon::prelude::*;
 

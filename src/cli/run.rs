@@ -380,6 +380,10 @@ fn summary_json(
             "skin_m": w.solver.skin,
             "contact_model": format!("{:?}", c.contact.model),
             "neighbour_rebuilds": w.contacts.rebuilds,
+            "stability_limit": c.solver.stability_limit,
+            "stability_inertia_raised": w.stability.raised,
+            "stability_largest_factor": w.stability.largest_factor,
+            "stability_largest_index": w.stability.largest_index,
         },
         "stage_seconds": {
             "integrate": tm.integrate.as_secs_f64(),

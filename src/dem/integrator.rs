@@ -2,6 +2,7 @@
 //! stage of `World::step`, and on steps that look ahead the next step's first half kick and
 //! drift too), Cundall's local damping and the critical time step.
 
+use crate::dem::contact::law::LinearContact;
 use crate::dem::materials::{ContactModel, Material, rayleigh_time_step};
 use crate::dem::parallel::for_each_affine;
 use crate::dem::particles::ParticleSet;
@@ -381,10 +382,228 @@ pub fn critical_time_step(p: &ParticleSet, grain: &Material, model: &ContactMode
         .reduce(|| f64::INFINITY, f64::min)
 }
 
+/// One touching contact of a particle, as the two-step stability test reads it: the unit
+/// vector from the particle's centre towards the contact point, the arm (m) from the centre to
+/// that point, and the linearised contact (the body on the other side held still).
+#[derive(Clone, Copy, Debug)]
+pub struct ContactLink {
+    /// Unit vector from the centre towards the contact point.
+    pub normal: DVec3,
+    /// Distance from the centre to the contact point, m.
+    pub arm: f64,
+    /// Stiffnesses and dashpots.
+    pub contact: LinearContact,
+}
+
+/// The two-step stability index of a particle of inertial mass `m` (kg) and moment of inertia
+/// `inertia` (kg m²) on its contacts `links`, for the step `dt` (s) and local damping `alpha`:
+/// the largest eigenvalue `λ` of `(1+α)/4 · M^{-1/2} (2Δt C + Δt² K) M^{-1/2}` over its six
+/// degrees of freedom, with `K` and `C` the contacts' stiffness and dashpot matrices.
+///
+/// The leapfrog step with dashpots read at the half-step velocity repeats itself with the
+/// opposite sign every step (a period-2 mode, `z = −1`) once `2Δt C + Δt² K` reaches `4M`
+/// (`ωΔt = 2` without dashpots); the local damping, which adds `α|F|` to a force opposed to
+/// that velocity, moves the limit to `4M/(1+α)`. So `λ ≥ 1` is unstable. The Rayleigh step
+/// does not see it: the dashpots of a particle add up with its contacts while its frequency
+/// grows with their square root, and a large grain among fragments has dozens of contacts
+/// (63 in the paper-scale run at 50 MPa, at `λ = 1.15`, which held the unbalanced-force ratio
+/// at 1.5e-4 on its own).
+pub fn two_step_index(
+    links: impl Iterator<Item = ContactLink>,
+    m: f64,
+    inertia: f64,
+    dt: f64,
+    alpha: f64,
+) -> f64 {
+    let mut a = [[0.0f64; 6]; 6];
+    for l in links {
+        let c = &l.contact;
+        let n = l.normal;
+        // Per unit of each matrix: the normal spring acts along n on the translation; the
+        // tangential one on the slip P v − ℓ [n]× ω (P = I − n nᵀ), whose Gram matrix is
+        // [[P, −ℓ[n]×], [ℓ[n]×, ℓ² P]]; rolling on the spin's tangential part.
+        let kn = 2.0 * dt * c.normal_damping + dt * dt * c.normal_stiffness;
+        let kt = 2.0 * dt * c.tangential_damping + dt * dt * c.tangential_stiffness;
+        let kr = dt * dt * c.rolling_stiffness;
+        let ell = l.arm;
+        let nn = n.to_array();
+        let cross = [[0.0, -n.z, n.y], [n.z, 0.0, -n.x], [-n.y, n.x, 0.0]];
+        for i in 0..3 {
+            for j in i..3 {
+                let p = f64::from(u8::from(i == j)) - nn[i] * nn[j];
+                a[i][j] += kn * nn[i] * nn[j] + kt * p;
+                a[i + 3][j + 3] += (kt * ell * ell + kr) * p;
+            }
+            for j in 0..3 {
+                a[i][j + 3] -= kt * ell * cross[i][j];
+            }
+        }
+    }
+    let (sm, si) = (1.0 / m.sqrt(), 1.0 / inertia.sqrt());
+    let scale = |i: usize| if i < 3 { sm } else { si };
+    for (i, row) in a.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate().skip(i) {
+            *v *= scale(i) * scale(j) * 0.25 * (1.0 + alpha);
+        }
+    }
+    crate::math::largest_eigenvalue(a)
+}
+
+/// An upper bound of [`two_step_index`], cheap enough for every particle: the sum over the
+/// contacts of each contact's own largest eigenvalue.
+pub fn two_step_bound(
+    links: impl Iterator<Item = ContactLink>,
+    m: f64,
+    inertia: f64,
+    dt: f64,
+    alpha: f64,
+) -> f64 {
+    let sum: f64 = links
+        .map(|l| {
+            let c = &l.contact;
+            // The slip's Gram matrix has the eigenvalue 1/m + ℓ²/I (twice) once normalised.
+            (2.0 * dt * c.normal_damping + dt * dt * c.normal_stiffness) / m
+                + (2.0 * dt * c.tangential_damping + dt * dt * c.tangential_stiffness)
+                    * (1.0 / m + l.arm * l.arm / inertia)
+                + dt * dt * c.rolling_stiffness / inertia
+        })
+        .sum();
+    0.25 * (1.0 + alpha) * sum
+}
+
+/// Factor (≥ 1) by which a particle's inertial mass and moment of inertia must grow to bring
+/// its [`two_step_index`] `index` down to `limit`: `(index/limit)²`, since the index falls at
+/// least as `1/√factor` (the stiffnesses over the mass as `1/factor`, the dashpots, whose
+/// `√(S m*)` grows by at most `√factor`, as `1/√factor`).
+pub fn stability_factor(index: f64, limit: f64) -> f64 {
+    if index > limit {
+        (index / limit).powi(2)
+    } else {
+        1.0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use rand::{RngExt, SeedableRng};
+
+    /// A link of normal `n` and arm `arm` (m) with the given stiffnesses (N/m, N m/rad) and
+    /// dashpots (N s/m).
+    fn link(n: DVec3, arm: f64, k: [f64; 3], g: [f64; 2]) -> ContactLink {
+        ContactLink {
+            normal: n,
+            arm,
+            contact: LinearContact {
+                normal_stiffness: k[0],
+                tangential_stiffness: k[1],
+                rolling_stiffness: k[2],
+                normal_damping: g[0],
+                tangential_damping: g[1],
+            },
+        }
+    }
+
+    #[test]
+    fn two_step_index_of_one_contact_is_its_largest_mode() {
+        let (m, r, dt, alpha) = (2e-6, 5e-4, 1e-7, 0.7);
+        let i = 0.4 * m * r * r;
+        // Undamped normal spring, no local damping: (ωΔt)²/4, 1 where the leapfrog fails.
+        let n = DVec3::new(0.6, 0.0, 0.8);
+        let undamped = two_step_index(
+            [link(n, r, [4e7, 0.0, 0.0], [0.0; 2])].into_iter(),
+            m,
+            i,
+            dt,
+            0.0,
+        );
+        assert!((undamped / (dt * dt * 4e7 / (4.0 * m)) - 1.0).abs() < 1e-12);
+        // Normal and tangential act on orthogonal modes: the larger of
+        // (1+α)(2Δtγ_n + Δt²S_n)/(4m) and (1+α)(2Δtγ_t + Δt²S_t)(1/m + ℓ²/I)/4, for the arm ℓ.
+        let (k, g) = ([4e7, 3e7, 0.0], [6.0, 2.0]);
+        let ln = (1.0 + alpha) * (2.0 * dt * g[0] + dt * dt * k[0]) / (4.0 * m);
+        let lt = (1.0 + alpha) * (2.0 * dt * g[1] + dt * dt * k[1]) * (1.0 / m + r * r / i) / 4.0;
+        let one = [link(n, r, k, g)];
+        let index = two_step_index(one.into_iter(), m, i, dt, alpha);
+        assert!(
+            (index / ln.max(lt) - 1.0).abs() < 1e-12,
+            "{index} vs {ln}, {lt}"
+        );
+        let bound = two_step_bound(one.into_iter(), m, i, dt, alpha);
+        assert!((bound / (ln + lt) - 1.0).abs() < 1e-12);
+        // Rolling stiffness acts on the spin alone: (1+α)Δt²k_r/(4I) without other springs.
+        let rolling = two_step_index(
+            [link(n, r, [0.0, 0.0, 2.0], [0.0; 2])].into_iter(),
+            m,
+            i,
+            dt,
+            alpha,
+        );
+        assert!((rolling / ((1.0 + alpha) * dt * dt * 2.0 / (4.0 * i)) - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn two_step_bound_bounds_the_index_and_the_factor_brings_it_to_the_limit() {
+        use crate::dem::contact::law::ContactLaw;
+        use crate::dem::materials::{ContactModel, Material, PairParameters};
+        let grain = Material {
+            youngs_modulus_pa: 70e9,
+            poisson_ratio: 0.25,
+        };
+        let law = ContactLaw::new(&PairParameters::new(
+            ContactModel::HertzMindlin,
+            &grain,
+            &grain,
+            0.5,
+            0.5,
+            0.1,
+        ));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let (r, dt, alpha, limit) = (7e-4, 6.4e-8, 0.7, 0.8);
+        for trial in 0..200 {
+            let m0 = 3.6e-6;
+            // A large grain among up to 80 fragments of inertial masses 0.3–2 times its own.
+            let contacts: Vec<(DVec3, f64, f64)> = (0..rng.random_range(1..80))
+                .map(|_| {
+                    let n = DVec3::from_array(std::array::from_fn(|_| rng.random_range(-1.0..1.0)));
+                    (
+                        n.normalize(),
+                        rng.random_range(2e5..8e6),
+                        m0 * rng.random_range(0.3..2.0),
+                    )
+                })
+                .collect();
+            let links = |m: f64| {
+                contacts.iter().map(move |&(n, st, mo)| {
+                    let m_eff = m * mo / (m + mo);
+                    let contact = law.linearised(st, m_eff, 0.5 * r).expect("touching");
+                    ContactLink {
+                        normal: n,
+                        arm: r,
+                        contact,
+                    }
+                })
+            };
+            let inertia = |m: f64| 0.4 * m * r * r;
+            let index = two_step_index(links(m0), m0, inertia(m0), dt, alpha);
+            let bound = two_step_bound(links(m0), m0, inertia(m0), dt, alpha);
+            assert!(
+                index <= bound * (1.0 + 1e-12),
+                "trial {trial}: {index} > {bound}"
+            );
+            let f = stability_factor(index, limit);
+            assert!(f >= 1.0);
+            let m1 = m0 * f;
+            let after = two_step_index(links(m1), m1, inertia(m1), dt, alpha);
+            assert!(
+                after <= limit * (1.0 + 1e-12),
+                "trial {trial}: {index} → {after}"
+            );
+            if index <= limit {
+                assert_eq!(f, 1.0);
+            }
+        }
+    }
 
     /// A chunk of `n` particles with random state, and some special values: velocity
     /// components at `±0` and NaN, a force of `±0`, a NaN force, an infinite position, an

@@ -1,8 +1,11 @@
 //! The simulation world and its time step, a visible pipeline of stages.
 
 use crate::dem::contact::law::{ContactHistory, ContactLaw};
-use crate::dem::contact::{ContactSet, PairTotals};
-use crate::dem::integrator::{Finish, FinishChunk, finish, kick_drift};
+use crate::dem::contact::{ContactSet, PairTotals, effective_radius_and_mass};
+use crate::dem::integrator::{
+    ContactLink, Finish, FinishChunk, finish, kick_drift, stability_factor, two_step_bound,
+    two_step_index,
+};
 use crate::dem::materials::PairParameters;
 use crate::dem::parallel::{for_each_affine, second_half};
 use crate::dem::particles::{ParticleHandle, ParticleSet};
@@ -113,6 +116,17 @@ impl EnergyLedger {
         self.boundary_work_j + self.gravity_work_j + self.replacement_j + self.stiffening_j
             - (elastic_j + kinetic_j + self.friction_j + self.viscous_j + self.local_damping_j)
     }
+}
+
+/// What [`World::stabilise_inertia`] has done so far.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StabilityLedger {
+    /// Times a particle's inertia was raised.
+    pub raised: u64,
+    /// Largest single factor applied.
+    pub largest_factor: f64,
+    /// Largest two-step index found before raising, at any check.
+    pub largest_index: f64,
 }
 
 /// Measurements of the last step.
@@ -358,6 +372,8 @@ pub struct World {
     pub time: f64,
     /// Cumulative energy terms.
     pub energy: EnergyLedger,
+    /// Inertia raised for the stability of the two-step mode ([`World::stabilise_inertia`]).
+    pub stability: StabilityLedger,
     /// Measurements of the last step.
     pub last: StepReport,
     /// Time spent per stage.
@@ -423,6 +439,7 @@ impl World {
             particle_steps: 0,
             time: 0.0,
             energy: EnergyLedger::default(),
+            stability: StabilityLedger::default(),
             last: StepReport::default(),
             timers: StageTimers::default(),
             reference_force_fraction: 0.0,
@@ -678,6 +695,100 @@ impl World {
             }),
             None => Ok(()),
         }
+    }
+
+    /// Raises the inertial mass and moment of inertia of every particle whose two-step index
+    /// ([`two_step_index`], on its contacts of the last step) exceeds `limit` (in (0, 1]), by
+    /// [`stability_factor`], and slows it by the factor's root so that its kinetic energy
+    /// stays the same: density scaling per particle, so that one global time step stays
+    /// stable where the contacts crowd (a large grain among fragments). Raising a particle
+    /// raises its neighbours' dashpots a little, so it repeats (at most 4 passes) until no
+    /// particle is above. The true masses, and so gravity and every result, are unchanged.
+    /// Call it between steps, not while the particles are ahead ([`World::look_ahead`]).
+    /// Returns the particles raised.
+    pub fn stabilise_inertia(&mut self, limit: f64) -> usize {
+        let (dt, alpha) = (self.solver.dt, self.solver.local_damping);
+        let laws = self.laws();
+        let mut raised = 0;
+        for _pass in 0..4 {
+            let p = &self.particles;
+            // Each particle on its own: the same factors on any number of threads.
+            let found: Vec<(usize, f64, f64)> = (0..p.len())
+                .into_par_iter()
+                .filter_map(|k| {
+                    let (m, i) = (p.inertial_mass[k], p.inertia[k]);
+                    if two_step_bound(self.contact_links(k, &laws), m, i, dt, alpha) <= limit {
+                        return None;
+                    }
+                    let index = two_step_index(self.contact_links(k, &laws), m, i, dt, alpha);
+                    (index > limit).then(|| (k, index, stability_factor(index, limit)))
+                })
+                .collect();
+            if found.is_empty() {
+                break;
+            }
+            let p = &mut self.particles;
+            for &(k, index, factor) in &found {
+                p.inertial_mass[k] *= factor;
+                p.inertia[k] *= factor;
+                let slow = 1.0 / factor.sqrt();
+                p.vel[k] *= slow;
+                p.omega[k] *= slow;
+                let s = &mut self.stability;
+                s.raised += 1;
+                s.largest_factor = s.largest_factor.max(factor);
+                s.largest_index = s.largest_index.max(index);
+            }
+            raised += found.len();
+        }
+        raised
+    }
+
+    /// The two-step index ([`two_step_index`]) of particle `k` on its contacts of the last
+    /// step, with the world's time step and local damping.
+    pub fn two_step_index(&self, k: usize) -> f64 {
+        let p = &self.particles;
+        let laws = self.laws();
+        let (dt, alpha) = (self.solver.dt, self.solver.local_damping);
+        let links = self.contact_links(k, &laws);
+        two_step_index(links, p.inertial_mass[k], p.inertia[k], dt, alpha)
+    }
+
+    /// The force laws of the grain pairs and of each wall, in the walls' order.
+    fn laws(&self) -> (ContactLaw, Vec<ContactLaw>) {
+        let walls = self.walls.iter().map(|w| ContactLaw::new(&w.params));
+        (ContactLaw::new(&self.pair_params), walls.collect())
+    }
+
+    /// The touching contacts of particle `k` in the last step, linearised: its pairs in pair
+    /// order, then its walls.
+    fn contact_links<'a>(
+        &'a self,
+        k: usize,
+        (pair_law, wall_laws): &'a (ContactLaw, Vec<ContactLaw>),
+    ) -> impl Iterator<Item = ContactLink> + 'a {
+        let (p, c) = (&self.particles, &self.contacts);
+        let (x, r, m) = (p.pos[k], p.radius[k], p.inertial_mass[k]);
+        let pairs = c.pairs_of(k).filter_map(move |(pair, second)| {
+            let o = if second { c.i[pair] } else { c.j[pair] } as usize;
+            let (r_eff, m_eff) = effective_radius_and_mass(r, p.radius[o], m, p.inertial_mass[o]);
+            let st = c.spring[pair].tangential_stiffness;
+            Some(ContactLink {
+                normal: (p.pos[o] - x).normalize(),
+                arm: r,
+                contact: pair_law.linearised(st, m_eff, r_eff)?,
+            })
+        });
+        let walls = self.wall_contacts.of(k).iter().filter_map(move |wc| {
+            let wall = wc.wall as usize;
+            let st = wc.history.tangential_stiffness;
+            Some(ContactLink {
+                normal: -self.walls[wall].normal_and_distance(x).0,
+                arm: r,
+                contact: wall_laws[wall].linearised(st, m, r)?,
+            })
+        });
+        pairs.chain(walls)
     }
 
     /// Kinetic energy (translational and rotational, inertial masses), J.

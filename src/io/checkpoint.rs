@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 pub const MAGIC: &[u8; 8] = b"GRNBRKCP";
 /// Format version; a different one is refused (8: the cursor holds the servo's adaptive
 /// state).
-pub const FORMAT_VERSION: u32 = 8;
+pub const FORMAT_VERSION: u32 = 9;
 /// The checkpoint of a run folder.
 pub const FILE: &str = "checkpoint.bin";
 /// The previous checkpoint, kept until a new one is complete.

@@ -1,5 +1,5 @@
 //! Small linear algebra the engine needs beyond `glam`: symmetric 3×3 tensors, their
-//! invariants and eigen-decomposition. Pure functions, no allocation.
+//! invariants and eigen-decomposition, and the largest eigenvalue of a small symmetric matrix. Pure functions, no allocation.
 
 pub use glam::DVec3;
 
@@ -83,47 +83,78 @@ fn jacobi_eigen(t: &Sym3) -> ([f64; 3], [DVec3; 3]) {
             *v = t.get(i, j);
         }
     }
-    let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-    let scale: f64 = t.0.iter().map(|c| c.abs()).fold(0.0, f64::max);
-    if scale > 0.0 {
-        for _sweep in 0..50 {
-            let off = a[0][1].powi(2) + a[0][2].powi(2) + a[1][2].powi(2);
-            if off <= (1e-30 * scale * scale) {
-                break;
-            }
-            for (p, q) in [(0usize, 1usize), (0, 2), (1, 2)] {
-                if a[p][q].abs() <= f64::MIN_POSITIVE {
-                    continue;
-                }
-                let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
-                let tt = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
-                let tt = if theta == 0.0 { 1.0 } else { tt };
-                let c = 1.0 / (tt * tt + 1.0).sqrt();
-                let s = tt * c;
-                for row in a.iter_mut() {
-                    let (akp, akq) = (row[p], row[q]);
-                    row[p] = c * akp - s * akq;
-                    row[q] = s * akp + c * akq;
-                }
-                let (rp, rq) = (a[p], a[q]);
-                for (k, (&apk, &aqk)) in rp.iter().zip(&rq).enumerate() {
-                    a[p][k] = c * apk - s * aqk;
-                    a[q][k] = s * apk + c * aqk;
-                }
-                for row in v.iter_mut() {
-                    let vkp = row[p];
-                    let vkq = row[q];
-                    row[p] = c * vkp - s * vkq;
-                    row[q] = s * vkp + c * vkq;
-                }
-            }
-        }
-    }
+    let v = jacobi(&mut a);
     let mut idx = [0usize, 1, 2];
     idx.sort_by(|&i, &j| a[j][j].total_cmp(&a[i][i]));
     let vals = [a[idx[0]][idx[0]], a[idx[1]][idx[1]], a[idx[2]][idx[2]]];
     let vecs = idx.map(|k| DVec3::new(v[0][k], v[1][k], v[2][k]));
     (vals, vecs)
+}
+
+/// Largest eigenvalue of the symmetric `N × N` matrix `a` (its upper triangle is read).
+#[allow(clippy::needless_range_loop)] // (i, j) and (j, i) of one matrix
+pub fn largest_eigenvalue<const N: usize>(mut a: [[f64; N]; N]) -> f64 {
+    for i in 0..N {
+        for j in 0..i {
+            a[i][j] = a[j][i];
+        }
+    }
+    jacobi(&mut a);
+    (0..N).map(|k| a[k][k]).fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// Cyclic Jacobi rotations: diagonalises the symmetric `a` in place (its eigenvalues on the
+/// diagonal) and returns the eigenvectors as columns. Converges to round-off in a handful of
+/// sweeps, with no allocation (it runs per particle at the checks).
+#[allow(clippy::needless_range_loop)] // rotations in the (p, q) plane of one matrix
+fn jacobi<const N: usize>(a: &mut [[f64; N]; N]) -> [[f64; N]; N] {
+    let mut v = [[0.0f64; N]; N];
+    for (k, row) in v.iter_mut().enumerate() {
+        row[k] = 1.0;
+    }
+    let scale: f64 = a.iter().flatten().map(|c| c.abs()).fold(0.0, f64::max);
+    if scale > 0.0 {
+        for _sweep in 0..50 {
+            let mut off = 0.0;
+            for p in 0..N {
+                for q in p + 1..N {
+                    off += a[p][q].powi(2);
+                }
+            }
+            if off <= (1e-30 * scale * scale) {
+                break;
+            }
+            for p in 0..N {
+                for q in p + 1..N {
+                    if a[p][q].abs() <= f64::MIN_POSITIVE {
+                        continue;
+                    }
+                    let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+                    let tt = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                    let tt = if theta == 0.0 { 1.0 } else { tt };
+                    let c = 1.0 / (tt * tt + 1.0).sqrt();
+                    let s = tt * c;
+                    for row in a.iter_mut() {
+                        let (akp, akq) = (row[p], row[q]);
+                        row[p] = c * akp - s * akq;
+                        row[q] = s * akp + c * akq;
+                    }
+                    let (rp, rq) = (a[p], a[q]);
+                    for (k, (&apk, &aqk)) in rp.iter().zip(&rq).enumerate() {
+                        a[p][k] = c * apk - s * aqk;
+                        a[q][k] = s * apk + c * aqk;
+                    }
+                    for row in v.iter_mut() {
+                        let vkp = row[p];
+                        let vkq = row[q];
+                        row[p] = c * vkp - s * vkq;
+                        row[q] = s * vkp + c * vkq;
+                    }
+                }
+            }
+        }
+    }
+    v
 }
 
 /// A vector perpendicular to unit vector `n` (any one, deterministic).
@@ -189,6 +220,30 @@ mod tests {
             assert!((tv - v * *l).length() < 1e-12);
         }
         assert!((vals.iter().sum::<f64>() - 5.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn largest_eigenvalue_of_a_6x6_matches_its_characteristic_roots() {
+        // Block diagonal: diag(2, 7) ⊕ [[3, 1], [1, 3]] (roots 2 and 4) ⊕ [[1, 2], [2, 1]]
+        // (roots 3 and −1), shuffled by a permutation of the rows and columns.
+        let mut b = [[0.0; 6]; 6];
+        b[0][0] = 2.0;
+        b[1][1] = 7.0;
+        (b[2][2], b[2][3], b[3][3]) = (3.0, 1.0, 3.0);
+        (b[4][4], b[4][5], b[5][5]) = (1.0, 2.0, 1.0);
+        let perm = [3, 5, 0, 4, 1, 2];
+        let mut a = [[0.0; 6]; 6];
+        for i in 0..6 {
+            for j in i..6 {
+                let (x, y) = (perm[i].min(perm[j]), perm[i].max(perm[j]));
+                a[i][j] = b[x][y];
+            }
+        }
+        assert!((largest_eigenvalue(a) - 7.0).abs() < 1e-13);
+        b[1][1] = -7.0;
+        assert!((largest_eigenvalue(b) - 4.0).abs() < 1e-13);
+        // A full matrix: 1 1ᵀ has the root 6 (and 0 five times).
+        assert!((largest_eigenvalue([[1.0; 6]; 6]) - 6.0).abs() < 1e-13);
     }
 
     #[test]

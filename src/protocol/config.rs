@@ -284,6 +284,10 @@ pub struct SolverConfig {
     /// Stop with a fault when two grains overlap by more than this fraction of the smaller
     /// radius (contacts of fragments still being separated excepted).
     pub max_overlap_ratio: f64,
+    /// Largest two-step stability index a particle may keep: at each check, a particle whose
+    /// contacts (dashpots and springs summed, local damping included) come within this
+    /// fraction of the step's period-2 limit gets a larger inertial mass; (0, 1], 0 = off.
+    pub stability_limit: f64,
     /// Verlet skin as a fraction of the smallest diameter.
     pub skin_fraction: f64,
     /// Gravity, m/s² (downwards).
@@ -309,6 +313,7 @@ impl Default for SolverConfig {
             check_interval: 100,
             max_steps_per_stage: 400_000,
             max_overlap_ratio: 0.5,
+            stability_limit: 0.8,
             skin_fraction: 0.1,
             gravity_m_s2: 9.81,
             seed: 1,
@@ -871,6 +876,13 @@ impl Config {
                 "solver.max_overlap_ratio",
                 v.max_overlap_ratio,
                 "a fraction of the smaller radius, 0 < value <= 2 (default 0.5)",
+            ));
+        }
+        if !(0.0..=1.0).contains(&v.stability_limit) {
+            return Err(bad(
+                "solver.stability_limit",
+                v.stability_limit,
+                "0 <= value <= 1 (default 0.8; 0 = off)",
             ));
         }
         if v.max_steps_per_stage < v.check_interval {

@@ -346,6 +346,7 @@ impl OedometerTest {
             max_steps: c.solver.max_steps_per_stage,
             crush_interval: 0,
             max_overlap_ratio: c.solver.max_overlap_ratio,
+            stability_limit: c.solver.stability_limit,
         };
         let scaling = (c.solver.density_scaling, c.solver.scaling_min_diameter_m);
         let (world, preparation) = match packing {

@@ -340,6 +340,9 @@ pub struct StageControl {
     pub crush_interval: usize,
     /// Largest overlap allowed, as a fraction of the smaller radius.
     pub max_overlap_ratio: f64,
+    /// Largest two-step index a particle may keep ([`World::stabilise_inertia`], at every
+    /// step that evaluates per-pair results); 0 = never raised.
+    pub stability_limit: f64,
 }
 
 /// Where a stage run starts and when it pauses.
@@ -440,6 +443,11 @@ pub fn run_stage(
         w.look_ahead = w.contacts.sums_only;
         w.step()?;
         steps += 1;
+        // The steps that keep per-pair results are those of the checks: where the contacts
+        // are seen whole, crowded particles get the inertia that keeps the step stable.
+        if !w.contacts.sums_only && ctl.stability_limit > 0.0 {
+            w.stabilise_inertia(ctl.stability_limit);
+        }
         // Grains replaced at this step have no contacts until the next force evaluation:
         // no equilibrium check (nor record) may see that state.
         let mut replaced_now = false;

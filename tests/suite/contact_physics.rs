@@ -988,3 +988,96 @@ fn a_platen_driven_through_the_skin_meets_a_grain_at_rest() {
         0.025 * steps as f64
     );
 }
+
+/// A sphere squeezed by `delta0` (m) between two fixed planes with linear springs (`k_s =
+/// k_n/20`, so its sliding and rolling modes stay below its normal one), restitution 0.5,
+/// local damping 0.7, no gravity, and the step `dt` (s); it starts at rest, `dz` (m) above
+/// the middle.
+fn squeezed(kn: f64, delta0: f64, dt: f64, dz: f64) -> World {
+    let p = params(ContactModel::Linear { kn, ks: kn / 20.0 }, &SOFT, 0.5, 0.5);
+    let mut ps = ParticleSet::default();
+    ps.push(DVec3::new(0.0, 0.0, RADIUS - delta0 + dz), RADIUS, RHO);
+    let top = 2.0 * (RADIUS - delta0);
+    let walls = vec![
+        plane(DVec3::ZERO, DVec3::Z, p),
+        plane(DVec3::Z * top, -DVec3::Z, p),
+    ];
+    let mut s = solver(dt, DVec3::ZERO);
+    s.local_damping = 0.7;
+    World::new(ps, walls, p, s)
+}
+
+/// Largest distance of the sphere from the middle over `steps` steps, m.
+fn swing(w: &mut World, mid: f64, steps: usize) -> f64 {
+    (0..steps)
+        .map(|_| {
+            w.step().expect("finite");
+            (w.particles.pos[0].z - mid).abs()
+        })
+        .fold(0.0, f64::max)
+}
+
+/// The two-step index (`World::two_step_index`) is the stability limit of the step for the
+/// period-2 mode, dashpots and local damping included. For one degree of freedom of mass `m`
+/// on springs `K` and dashpots `C` it is `(1+α)(2ΔtC + Δt²K)/(4m)`; a sphere between two
+/// planes whose index is 1.1 swings ever wider at twice the step, one at 0.9 comes to rest,
+/// although both steps are a fraction of `2/ω` (where the undamped leapfrog fails), and
+/// raising the inertia (`World::stabilise_inertia`) brings the first to rest as well.
+#[test]
+fn the_two_step_index_is_the_stability_limit_of_the_period_two_mode() {
+    let (kn, delta0, alpha) = (1e5, 1e-5, 0.7);
+    let m = grain_mass();
+    // Linear dashpot γ = −2β√(k m) per plane; both planes act on z.
+    let beta = grainbreak::dem::materials::damping_beta(0.5);
+    let (k, c) = (2.0 * kn, 2.0 * (-2.0 * beta * (kn * m).sqrt()));
+    // The step at which (1+α)(2ΔtC + Δt²K)/(4m) = λ.
+    let dt_at = |lambda: f64| {
+        let (a, b, cc) = (k, 2.0 * c, -4.0 * m * lambda / (1.0 + alpha));
+        (-b + (b * b - 4.0 * a * cc).sqrt()) / (2.0 * a)
+    };
+    let omega = (k / m).sqrt();
+    let dz = 1e-6 * delta0;
+    for lambda in [1.1, 0.9] {
+        let dt = dt_at(lambda);
+        assert!(
+            omega * dt < 1.2,
+            "ω Δt = {} (the undamped limit is 2)",
+            omega * dt
+        );
+        let mut w = squeezed(kn, delta0, dt, dz);
+        let index = w.two_step_index(0);
+        assert!(
+            (index / lambda - 1.0).abs() < 1e-12,
+            "index {index} at the step of λ = {lambda}"
+        );
+        let mid = RADIUS - delta0;
+        // Over 5 steps, and again 20 steps later.
+        let first = swing(&mut w, mid, 5);
+        swing(&mut w, mid, 20);
+        let last = swing(&mut w, mid, 5);
+        println!(
+            "λ = {lambda}: ωΔt = {:.3}, swing {first:.3e} m in steps 1–5, {last:.3e} m in 26–30",
+            omega * dt
+        );
+        if lambda > 1.0 {
+            assert!(last > 100.0 * first, "λ = {lambda}: {first:e} → {last:e}");
+            assert!(last < 0.1 * delta0, "still linear: {last:e}");
+            // Raised, it comes to rest; its true mass and kinetic energy stay as they were.
+            let ke = w.kinetic_energy();
+            assert_eq!(w.stabilise_inertia(0.8), 1);
+            assert!(w.two_step_index(0) <= 0.8 * (1.0 + 1e-12));
+            assert!(w.particles.inertial_mass[0] > m && w.particles.mass[0] == m);
+            assert!((w.kinetic_energy() / ke - 1.0).abs() < 1e-12);
+            assert_eq!(w.stability.raised, 1);
+            let before = swing(&mut w, mid, 5);
+            swing(&mut w, mid, 20);
+            let after = swing(&mut w, mid, 5);
+            println!("raised: swing {before:.3e} m, then {after:.3e} m 25 steps later");
+            assert!(after < 1e-2 * before, "raised: {before:e} → {after:e}");
+            // Nothing left to raise.
+            assert_eq!(w.stabilise_inertia(0.8), 0);
+        } else {
+            assert!(last < 1e-2 * first, "λ = {lambda}: {first:e} → {last:e}");
+        }
+    }
+}

@@ -119,6 +119,22 @@ pub fn contact_force(
     ContactLaw::new(p).force(k, h, dt)
 }
 
+/// One touching contact, linearised: the stiffnesses and dashpots of [`ContactLaw::force`] at
+/// its current overlap.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LinearContact {
+    /// `S_n = dF_n/dδ`, N/m.
+    pub normal_stiffness: f64,
+    /// `S_t`, N/m.
+    pub tangential_stiffness: f64,
+    /// `γ_n`, N s/m.
+    pub normal_damping: f64,
+    /// `γ_t`, N s/m.
+    pub tangential_damping: f64,
+    /// `k_r`, N m/rad (0 without rolling resistance).
+    pub rolling_stiffness: f64,
+}
+
 /// [`contact_force`] with the constants of one [`PairParameters`] worked out once, for the
 /// stages that evaluate thousands of contacts of the same kind per step.
 #[derive(Clone, Copy, Debug)]
@@ -143,6 +159,30 @@ impl ContactLaw {
             damping: -c * p.beta,
             tangential_damping_ratio: ratio.sqrt(),
         }
+    }
+
+    /// The stiffnesses and dashpots of a touching contact whose tangential spring had the
+    /// stiffness `st` (N/m) at its last step ([`ContactHistory::tangential_stiffness`], which
+    /// is 0 once apart), for the effective (inertial) mass `m_eff` (kg) and radius `r_eff` (m):
+    /// the contact as the linearised equations of motion see it. `None` when not touching.
+    pub fn linearised(&self, st: f64, m_eff: f64, r_eff: f64) -> Option<LinearContact> {
+        if st <= 0.0 {
+            return None;
+        }
+        let p = &self.params;
+        let sn = match p.model {
+            // S_t = 8G*a and S_n = 2E*a for the same contact radius a.
+            ContactModel::HertzMindlin => st * p.e_star / (4.0 * p.g_star),
+            ContactModel::Linear { kn, .. } => kn,
+        };
+        let gamma_n = self.damping * (sn * m_eff).sqrt();
+        Some(LinearContact {
+            normal_stiffness: sn,
+            tangential_stiffness: st,
+            normal_damping: gamma_n,
+            tangential_damping: gamma_n * self.tangential_damping_ratio,
+            rolling_stiffness: 2.25 * sn * p.rolling_friction.powi(2) * r_eff * r_eff,
+        })
     }
 
     /// The force law of [`contact_force`]; advances `h` by `dt` (s).

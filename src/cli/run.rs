@@ -380,6 +380,7 @@ fn summary_json(
             "skin_m": w.solver.skin,
             "contact_model": format!("{:?}", c.contact.model),
             "neighbour_rebuilds": w.contacts.rebuilds,
+            "pair_kernel": crate::dem::contact::kernel(),
             "stability_limit": c.solver.stability_limit,
             "stability_inertia_raised": w.stability.raised,
             "stability_largest_factor": w.stability.largest_factor,

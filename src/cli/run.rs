@@ -342,6 +342,28 @@ fn summary_json(
     let w = &t.world;
     let c = &t.config;
     let tm = w.timers;
+    // Built apart: one `json!` of the whole summary passes the macro recursion limit.
+    let solver = serde_json::json!({
+        "time_step_s": w.solver.dt,
+        "time_step_safety": c.solver.time_step_safety,
+        "density_scaling": c.solver.density_scaling,
+        "scaling_min_diameter_m": c.solver.scaling_min_diameter_m,
+        "local_damping": c.solver.local_damping,
+        "equilibrium_tolerance": c.solver.equilibrium_tolerance,
+        "stress_tolerance": c.solver.stress_tolerance,
+        "max_inertial_number": c.solver.max_inertial_number,
+        "max_inertial_number_measured": recs.iter().map(|r| r.inertial_number).fold(0.0, f64::max),
+        "servo_gain": c.solver.servo_gain,
+        "servo_max_boost": c.solver.servo_max_boost,
+        "skin_m": w.solver.skin,
+        "contact_model": format!("{:?}", c.contact.model),
+        "neighbour_rebuilds": w.contacts.rebuilds,
+        "pair_kernel": crate::dem::contact::kernel(),
+        "stability_limit": c.solver.stability_limit,
+        "stability_inertia_raised": w.stability.raised,
+        "stability_largest_factor": w.stability.largest_factor,
+        "stability_largest_index": w.stability.largest_index,
+    });
     serde_json::json!({
         "version": env!("CARGO_PKG_VERSION"),
         "seed": c.solver.seed,
@@ -365,27 +387,7 @@ fn summary_json(
         "initial_height_m": t.initial_height,
         "d50_initial_m": t.d50,
         "preparation": t.preparation,
-        "solver": {
-            "time_step_s": w.solver.dt,
-            "time_step_safety": c.solver.time_step_safety,
-            "density_scaling": c.solver.density_scaling,
-            "scaling_min_diameter_m": c.solver.scaling_min_diameter_m,
-            "local_damping": c.solver.local_damping,
-            "equilibrium_tolerance": c.solver.equilibrium_tolerance,
-            "stress_tolerance": c.solver.stress_tolerance,
-            "max_inertial_number": c.solver.max_inertial_number,
-            "max_inertial_number_measured": recs.iter().map(|r| r.inertial_number).fold(0.0, f64::max),
-            "servo_gain": c.solver.servo_gain,
-            "servo_max_boost": c.solver.servo_max_boost,
-            "skin_m": w.solver.skin,
-            "contact_model": format!("{:?}", c.contact.model),
-            "neighbour_rebuilds": w.contacts.rebuilds,
-            "pair_kernel": crate::dem::contact::kernel(),
-            "stability_limit": c.solver.stability_limit,
-            "stability_inertia_raised": w.stability.raised,
-            "stability_largest_factor": w.stability.largest_factor,
-            "stability_largest_index": w.stability.largest_index,
-        },
+        "solver": solver,
         "stage_seconds": {
             "integrate": tm.integrate.as_secs_f64(),
             "neighbours": tm.neighbours.as_secs_f64(),

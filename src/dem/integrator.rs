@@ -395,84 +395,97 @@ pub struct ContactLink {
     pub contact: LinearContact,
 }
 
-/// The two-step stability index of a particle of inertial mass `m` (kg) and moment of inertia
-/// `inertia` (kg m²) on its contacts `links`, for the step `dt` (s) and local damping `alpha`:
-/// the largest eigenvalue `λ` of `(1+α)/4 · M^{-1/2} (2Δt C + Δt² K) M^{-1/2}` over its six
-/// degrees of freedom, with `K` and `C` the contacts' stiffness and dashpot matrices.
-///
-/// The leapfrog step with dashpots read at the half-step velocity repeats itself with the
-/// opposite sign every step (a period-2 mode, `z = −1`) once `2Δt C + Δt² K` reaches `4M`
-/// (`ωΔt = 2` without dashpots); the local damping, which adds `α|F|` to a force opposed to
-/// that velocity, moves the limit to `4M/(1+α)`. So `λ ≥ 1` is unstable. The Rayleigh step
-/// does not see it: the dashpots of a particle add up with its contacts while its frequency
-/// grows with their square root, and a large grain among fragments has dozens of contacts
-/// (63 in the paper-scale run at 50 MPa, at `λ = 1.15`, which held the unbalanced-force ratio
-/// at 1.5e-4 on its own).
-pub fn two_step_index(
-    links: impl Iterator<Item = ContactLink>,
-    m: f64,
-    inertia: f64,
-    dt: f64,
-    alpha: f64,
-) -> f64 {
-    let mut a = [[0.0f64; 6]; 6];
-    for l in links {
-        let c = &l.contact;
-        let n = l.normal;
-        // Per unit of each matrix: the normal spring acts along n on the translation; the
-        // tangential one on the slip P v − ℓ [n]× ω (P = I − n nᵀ), whose Gram matrix is
-        // [[P, −ℓ[n]×], [ℓ[n]×, ℓ² P]]; rolling on the spin's tangential part.
-        let kn = 2.0 * dt * c.normal_damping + dt * dt * c.normal_stiffness;
-        let kt = 2.0 * dt * c.tangential_damping + dt * dt * c.tangential_stiffness;
-        let kr = dt * dt * c.rolling_stiffness;
-        let ell = l.arm;
-        let nn = n.to_array();
-        let cross = [[0.0, -n.z, n.y], [n.z, 0.0, -n.x], [-n.y, n.x, 0.0]];
-        for i in 0..3 {
-            for j in i..3 {
-                let p = f64::from(u8::from(i == j)) - nn[i] * nn[j];
-                a[i][j] += kn * nn[i] * nn[j] + kt * p;
-                a[i + 3][j + 3] += (kt * ell * ell + kr) * p;
-            }
-            for j in 0..3 {
-                a[i][j + 3] -= kt * ell * cross[i][j];
-            }
-        }
-    }
-    let (sm, si) = (1.0 / m.sqrt(), 1.0 / inertia.sqrt());
-    let scale = |i: usize| if i < 3 { sm } else { si };
-    for (i, row) in a.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate().skip(i) {
-            *v *= scale(i) * scale(j) * 0.25 * (1.0 + alpha);
-        }
-    }
-    crate::math::largest_eigenvalue(a)
+/// A particle's inertia and the step, as the two-step stability test reads them (SI).
+#[derive(Clone, Copy, Debug)]
+pub struct TwoStep {
+    /// Inertial mass, kg.
+    pub mass: f64,
+    /// Moment of inertia, kg m².
+    pub inertia: f64,
+    /// Time step, s.
+    pub dt: f64,
+    /// Local damping coefficient.
+    pub alpha: f64,
 }
 
-/// An upper bound of [`two_step_index`], cheap enough for every particle: the sum over the
-/// contacts of each contact's own largest eigenvalue.
-pub fn two_step_bound(
-    links: impl Iterator<Item = ContactLink>,
-    m: f64,
-    inertia: f64,
-    dt: f64,
-    alpha: f64,
-) -> f64 {
-    let sum: f64 = links
-        .map(|l| {
-            let c = &l.contact;
-            // The slip's Gram matrix has the eigenvalue 1/m + ℓ²/I (twice) once normalised.
-            (2.0 * dt * c.normal_damping + dt * dt * c.normal_stiffness) / m
-                + (2.0 * dt * c.tangential_damping + dt * dt * c.tangential_stiffness)
-                    * (1.0 / m + l.arm * l.arm / inertia)
-                + dt * dt * c.rolling_stiffness / inertia
-        })
-        .sum();
-    0.25 * (1.0 + alpha) * sum
+impl TwoStep {
+    /// The two-step stability index of the particle on its contacts `links`: the largest
+    /// eigenvalue `λ` of `(1+α)/4 · M^{-1/2} (2Δt C + Δt² K) M^{-1/2}` over its six degrees of
+    /// freedom, with `K` and `C` the contacts' stiffness and dashpot matrices.
+    ///
+    /// The leapfrog step with dashpots read at the half-step velocity repeats itself with the
+    /// opposite sign every step (a period-2 mode, `z = −1`) once `2Δt C + Δt² K` reaches `4M`
+    /// (`ωΔt = 2` without dashpots); the local damping, which adds `α|F|` to a force opposed
+    /// to that velocity, moves the limit to `4M/(1+α)`. So `λ ≥ 1` is unstable. The Rayleigh
+    /// step does not see it: the dashpots of a particle add up with its contacts while its
+    /// frequency grows with their square root, and a large grain among fragments has dozens
+    /// of contacts (63 in the paper-scale run at 50 MPa, at `λ = 1.15`, which held the
+    /// unbalanced-force ratio at 1.5e-4 on its own).
+    pub fn index(&self, links: impl Iterator<Item = ContactLink>) -> f64 {
+        let mut a = [[0.0f64; 6]; 6];
+        for l in links {
+            let [kn, kt, kr] = self.weights(&l.contact);
+            let (n, ell) = (l.normal, l.arm);
+            // The normal spring acts along n on the translation; the tangential one on the
+            // slip P v − ℓ [n]× ω (P = I − n nᵀ), whose Gram matrix is
+            // [[P, −ℓ[n]×], [ℓ[n]×, ℓ² P]]; rolling on the spin's tangential part.
+            let nn = n.to_array();
+            let cross = [[0.0, -n.z, n.y], [n.z, 0.0, -n.x], [-n.y, n.x, 0.0]];
+            for i in 0..3 {
+                for j in i..3 {
+                    let p = f64::from(u8::from(i == j)) - nn[i] * nn[j];
+                    a[i][j] += kn * nn[i] * nn[j] + kt * p;
+                    a[i + 3][j + 3] += (kt * ell * ell + kr) * p;
+                }
+                for j in 0..3 {
+                    a[i][j + 3] -= kt * ell * cross[i][j];
+                }
+            }
+        }
+        let (sm, si) = (1.0 / self.mass.sqrt(), 1.0 / self.inertia.sqrt());
+        let scale = |i: usize| if i < 3 { sm } else { si };
+        for (i, row) in a.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate().skip(i) {
+                *v *= scale(i) * scale(j) * self.factor();
+            }
+        }
+        crate::math::largest_eigenvalue(a)
+    }
+
+    /// An upper bound of [`TwoStep::index`], cheap enough for every particle: the sum over the
+    /// contacts of each contact's own largest eigenvalue.
+    pub fn bound(&self, links: impl Iterator<Item = ContactLink>) -> f64 {
+        let sum: f64 = links
+            .map(|l| {
+                let [kn, kt, kr] = self.weights(&l.contact);
+                // The slip's Gram matrix has the eigenvalue 1/m + ℓ²/I (twice) once normalised.
+                kn / self.mass
+                    + kt * (1.0 / self.mass + l.arm * l.arm / self.inertia)
+                    + kr / self.inertia
+            })
+            .sum();
+        self.factor() * sum
+    }
+
+    /// `2Δt γ + Δt² S` of a contact's normal and tangential parts, and `Δt² k_r` of its
+    /// rolling spring (which has no dashpot).
+    fn weights(&self, c: &LinearContact) -> [f64; 3] {
+        let dt = self.dt;
+        [
+            2.0 * dt * c.normal_damping + dt * dt * c.normal_stiffness,
+            2.0 * dt * c.tangential_damping + dt * dt * c.tangential_stiffness,
+            dt * dt * c.rolling_stiffness,
+        ]
+    }
+
+    /// `(1+α)/4`, the factor of the local damping and of the limit's `4M`.
+    fn factor(&self) -> f64 {
+        0.25 * (1.0 + self.alpha)
+    }
 }
 
 /// Factor (≥ 1) by which a particle's inertial mass and moment of inertia must grow to bring
-/// its [`two_step_index`] `index` down to `limit`: `(index/limit)²`, since the index falls at
+/// its [`TwoStep::index`] `index` down to `limit`: `(index/limit)²`, since the index falls at
 /// least as `1/√factor` (the stiffnesses over the mass as `1/factor`, the dashpots, whose
 /// `√(S m*)` grows by at most `√factor`, as `1/√factor`).
 pub fn stability_factor(index: f64, limit: f64) -> f64 {
@@ -510,13 +523,13 @@ mod tests {
         let i = 0.4 * m * r * r;
         // Undamped normal spring, no local damping: (ωΔt)²/4, 1 where the leapfrog fails.
         let n = DVec3::new(0.6, 0.0, 0.8);
-        let undamped = two_step_index(
-            [link(n, r, [4e7, 0.0, 0.0], [0.0; 2])].into_iter(),
-            m,
-            i,
+        let two = |alpha| TwoStep {
+            mass: m,
+            inertia: i,
             dt,
-            0.0,
-        );
+            alpha,
+        };
+        let undamped = two(0.0).index([link(n, r, [4e7, 0.0, 0.0], [0.0; 2])].into_iter());
         assert!((undamped / (dt * dt * 4e7 / (4.0 * m)) - 1.0).abs() < 1e-12);
         // Normal and tangential act on orthogonal modes: the larger of
         // (1+α)(2Δtγ_n + Δt²S_n)/(4m) and (1+α)(2Δtγ_t + Δt²S_t)(1/m + ℓ²/I)/4, for the arm ℓ.
@@ -524,21 +537,15 @@ mod tests {
         let ln = (1.0 + alpha) * (2.0 * dt * g[0] + dt * dt * k[0]) / (4.0 * m);
         let lt = (1.0 + alpha) * (2.0 * dt * g[1] + dt * dt * k[1]) * (1.0 / m + r * r / i) / 4.0;
         let one = [link(n, r, k, g)];
-        let index = two_step_index(one.into_iter(), m, i, dt, alpha);
+        let index = two(alpha).index(one.into_iter());
         assert!(
             (index / ln.max(lt) - 1.0).abs() < 1e-12,
             "{index} vs {ln}, {lt}"
         );
-        let bound = two_step_bound(one.into_iter(), m, i, dt, alpha);
+        let bound = two(alpha).bound(one.into_iter());
         assert!((bound / (ln + lt) - 1.0).abs() < 1e-12);
         // Rolling stiffness acts on the spin alone: (1+α)Δt²k_r/(4I) without other springs.
-        let rolling = two_step_index(
-            [link(n, r, [0.0, 0.0, 2.0], [0.0; 2])].into_iter(),
-            m,
-            i,
-            dt,
-            alpha,
-        );
+        let rolling = two(alpha).index([link(n, r, [0.0, 0.0, 2.0], [0.0; 2])].into_iter());
         assert!((rolling / ((1.0 + alpha) * dt * dt * 2.0 / (4.0 * i)) - 1.0).abs() < 1e-12);
     }
 
@@ -584,9 +591,14 @@ mod tests {
                     }
                 })
             };
-            let inertia = |m: f64| 0.4 * m * r * r;
-            let index = two_step_index(links(m0), m0, inertia(m0), dt, alpha);
-            let bound = two_step_bound(links(m0), m0, inertia(m0), dt, alpha);
+            let two = |mass: f64| TwoStep {
+                mass,
+                inertia: 0.4 * mass * r * r,
+                dt,
+                alpha,
+            };
+            let index = two(m0).index(links(m0));
+            let bound = two(m0).bound(links(m0));
             assert!(
                 index <= bound * (1.0 + 1e-12),
                 "trial {trial}: {index} > {bound}"
@@ -594,7 +606,7 @@ mod tests {
             let f = stability_factor(index, limit);
             assert!(f >= 1.0);
             let m1 = m0 * f;
-            let after = two_step_index(links(m1), m1, inertia(m1), dt, alpha);
+            let after = two(m1).index(links(m1));
             assert!(
                 after <= limit * (1.0 + 1e-12),
                 "trial {trial}: {index} → {after}"

@@ -3,8 +3,7 @@
 use crate::dem::contact::law::{ContactHistory, ContactLaw};
 use crate::dem::contact::{ContactSet, PairTotals, effective_radius_and_mass};
 use crate::dem::integrator::{
-    ContactLink, Finish, FinishChunk, finish, kick_drift, stability_factor, two_step_bound,
-    two_step_index,
+    ContactLink, Finish, FinishChunk, TwoStep, finish, kick_drift, stability_factor,
 };
 use crate::dem::materials::PairParameters;
 use crate::dem::parallel::{for_each_affine, second_half};
@@ -698,7 +697,7 @@ impl World {
     }
 
     /// Raises the inertial mass and moment of inertia of every particle whose two-step index
-    /// ([`two_step_index`], on its contacts of the last step) exceeds `limit` (in (0, 1]), by
+    /// ([`TwoStep::index`], on its contacts of the last step) exceeds `limit` (in (0, 1]), by
     /// [`stability_factor`], and slows it by the factor's root so that its kinetic energy
     /// stays the same: density scaling per particle, so that one global time step stays
     /// stable where the contacts crowd (a large grain among fragments). Raising a particle
@@ -716,11 +715,16 @@ impl World {
             let found: Vec<(usize, f64, f64)> = (0..p.len())
                 .into_par_iter()
                 .filter_map(|k| {
-                    let (m, i) = (p.inertial_mass[k], p.inertia[k]);
-                    if two_step_bound(self.contact_links(k, &laws), m, i, dt, alpha) <= limit {
+                    let two = TwoStep {
+                        mass: p.inertial_mass[k],
+                        inertia: p.inertia[k],
+                        dt,
+                        alpha,
+                    };
+                    if two.bound(self.contact_links(k, &laws)) <= limit {
                         return None;
                     }
-                    let index = two_step_index(self.contact_links(k, &laws), m, i, dt, alpha);
+                    let index = two.index(self.contact_links(k, &laws));
                     (index > limit).then(|| (k, index, stability_factor(index, limit)))
                 })
                 .collect();
@@ -744,14 +748,18 @@ impl World {
         raised
     }
 
-    /// The two-step index ([`two_step_index`]) of particle `k` on its contacts of the last
+    /// The two-step index ([`TwoStep::index`]) of particle `k` on its contacts of the last
     /// step, with the world's time step and local damping.
     pub fn two_step_index(&self, k: usize) -> f64 {
         let p = &self.particles;
         let laws = self.laws();
-        let (dt, alpha) = (self.solver.dt, self.solver.local_damping);
-        let links = self.contact_links(k, &laws);
-        two_step_index(links, p.inertial_mass[k], p.inertia[k], dt, alpha)
+        let two = TwoStep {
+            mass: p.inertial_mass[k],
+            inertia: p.inertia[k],
+            dt: self.solver.dt,
+            alpha: self.solver.local_damping,
+        };
+        two.index(self.contact_links(k, &laws))
     }
 
     /// The force laws of the grain pairs and of each wall, in the walls' order.

@@ -124,7 +124,7 @@ pub struct StabilityLedger {
     pub raised: u64,
     /// Largest single factor applied.
     pub largest_factor: f64,
-    /// Largest two-step index found before raising, at any check.
+    /// Largest two-step index of a particle it raised (0 while none was).
     pub largest_index: f64,
 }
 
@@ -769,7 +769,8 @@ impl World {
     }
 
     /// The touching contacts of particle `k` in the last step, linearised: its pairs in pair
-    /// order, then its walls.
+    /// order, then its walls. The arm is the radius: the contact point lies half the overlap
+    /// nearer, which the index, a little higher for it, leaves on the safe side.
     fn contact_links<'a>(
         &'a self,
         k: usize,

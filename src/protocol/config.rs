@@ -980,6 +980,10 @@ mod tests {
         assert!(err("[contact]\nmodel = \"hooke\"\n").contains("unknown variant `hooke`"));
         assert!(err("[solver]\nlocal_damping = 1.0\n").contains("solver.local_damping"));
         assert!(err("[solver]\nservo_max_boost = 0.5\n").contains("solver.servo_max_boost"));
+        assert!(
+            err("[solver]\nstability_limit = 1.5\n")
+                .contains("solver.stability_limit = 1.5: 0 <= value <= 1")
+        );
         assert!(err("[sample.grading]\nkind = \"table\"\nsieve_m = [1e-3, 2e-3]\npercent_passing = [50, 20]\n").contains("sample.grading"));
         assert!(err("[solver]\nseed = \"x\"\n").contains("invalid type"));
         assert!(err("[crushing]\nweibull_modulus = 0\n").contains("crushing.weibull_modulus = 0"));

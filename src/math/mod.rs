@@ -1,5 +1,6 @@
 //! Small linear algebra the engine needs beyond `glam`: symmetric 3×3 tensors, their
-//! invariants and eigen-decomposition, and the largest eigenvalue of a small symmetric matrix. Pure functions, no allocation.
+//! invariants and eigen-decomposition, and the largest eigenvalue of a small symmetric
+//! matrix. Pure functions, no allocation.
 
 pub use glam::DVec3;
 

@@ -500,39 +500,64 @@ impl World {
         res
     }
 
-    /// Rebuilds the Verlet list when a particle has used up half the skin (or the set changed),
-    /// sorting the particles in space first ([`ParticleSet::spatial_order`]) when there are at
-    /// least `spatial_sort_min` (fragments are appended at the end, and would otherwise scatter
-    /// the memory accesses of every stage).
+    /// Rebuilds the Verlet list when it may miss a pair ([`ContactSet::needs_rebuild`]: a
+    /// particle that has used up half the skin nears one it has no pair with, or a wall it is
+    /// no candidate of; or the set changed), sorting the particles in space first
+    /// ([`ParticleSet::spatial_order`]) when there are at least `spatial_sort_min` (fragments
+    /// are appended at the end, and would otherwise scatter the memory accesses of every
+    /// stage).
     ///
     /// The wall candidates follow each rebuild, and are made again when a wall has moved half
     /// the skin (they are made from the positions of the last rebuild: which pairs they list
     /// never changes the result, only how many the gather tests).
     pub fn update_neighbours(&mut self) {
-        let rebuilt = self.contacts.needs_rebuild(&self.particles.pos);
-        if rebuilt {
-            if self.particles.len() >= self.spatial_sort_min {
+        let n = self.particles.len();
+        let half = self.contacts.displacement_limit();
+        let mut rebuild = self.contacts.needs_rebuild(&self.particles);
+        let mut made = false;
+        if !rebuild && !self.contacts.moved_far().is_empty() {
+            if self
+                .wall_candidates
+                .stale(&self.walls, n, PARTICLE_CHUNK, half)
+            {
+                self.make_wall_candidates();
+                made = true;
+            }
+            rebuild = self.wall_candidates.misses(
+                self.contacts.moved_far(),
+                &self.particles,
+                &self.walls,
+                self.contacts.growth_allowance,
+                PARTICLE_CHUNK,
+            );
+        }
+        if rebuild {
+            if n >= self.spatial_sort_min {
                 self.sort_spatially();
             }
             self.contacts.rebuild(&self.particles, &self.list_ids);
             self.list_ids = self.particles.id.clone();
         }
-        let c = &self.contacts;
-        let n = self.particles.len();
-        let half = c.displacement_limit();
-        if rebuilt
-            || self
-                .wall_candidates
-                .stale(&self.walls, n, PARTICLE_CHUNK, half)
+        if rebuild
+            || !made
+                && self
+                    .wall_candidates
+                    .stale(&self.walls, n, PARTICLE_CHUNK, half)
         {
-            self.wall_candidates.build(
-                &c.reference_pos,
-                &self.particles.radius,
-                &self.walls,
-                c.skin,
-                PARTICLE_CHUNK,
-            );
+            self.make_wall_candidates();
         }
+    }
+
+    /// The wall candidates of the positions of the last rebuild.
+    fn make_wall_candidates(&mut self) {
+        let c = &self.contacts;
+        self.wall_candidates.build(
+            &c.reference_pos,
+            &self.particles.radius,
+            &self.walls,
+            c.skin,
+            PARTICLE_CHUNK,
+        );
     }
 
     /// Reorders the particles along [`ParticleSet::spatial_order`]; the per-particle arrays and

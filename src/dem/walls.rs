@@ -4,6 +4,7 @@
 
 use crate::dem::contact::law::{ContactForce, ContactHistory, ContactKinematics, ContactLaw};
 use crate::dem::materials::PairParameters;
+use crate::dem::particles::ParticleSet;
 use crate::math::DVec3;
 use rayon::prelude::*;
 
@@ -258,6 +259,27 @@ impl WallCandidates {
                 let d = w.shape.displacement_since(s);
                 d > half || d.is_nan()
             })
+    }
+
+    /// True when one of `moved` (particle indices) is within `margin` (m) of a wall it is no
+    /// candidate of, where it is now (for particles that have moved more than half the skin
+    /// since the positions the lists were made from; `chunk` as at [`WallCandidates::build`]).
+    pub fn misses(
+        &self,
+        moved: &[u32],
+        particles: &ParticleSet,
+        walls: &[Wall],
+        margin: f64,
+        chunk: usize,
+    ) -> bool {
+        moved.iter().any(|&p| {
+            let (x, r) = (particles.pos[p as usize], particles.radius[p as usize]);
+            let listed = self.chunk(p as usize / chunk);
+            walls.iter().enumerate().any(|(w, wall)| {
+                wall.normal_and_distance(x).1 < r + margin
+                    && listed.binary_search(&(p, w as u8)).is_err()
+            })
+        })
     }
 
     /// The pairs of chunk `c`.

@@ -14,8 +14,8 @@ use std::path::{Path, PathBuf};
 /// First bytes of every checkpoint.
 pub const MAGIC: &[u8; 8] = b"GRNBRKCP";
 /// Format version; a different one is refused (8: the cursor holds the servo's adaptive
-/// state).
-pub const FORMAT_VERSION: u32 = 9;
+/// state; 10: the pair list counts its tests of particles past half the skin).
+pub const FORMAT_VERSION: u32 = 10;
 /// The checkpoint of a run folder.
 pub const FILE: &str = "checkpoint.bin";
 /// The previous checkpoint, kept until a new one is complete.

@@ -989,6 +989,128 @@ fn a_platen_driven_through_the_skin_meets_a_grain_at_rest() {
     );
 }
 
+/// A grain that flies many skins towards another at rest, and one that flies towards a wall:
+/// neither rebuilds the pair list while in free flight past half the skin, and each contact is
+/// found at the step it begins, with Hertz's force for its overlap.
+#[test]
+fn grains_in_flight_rebuild_the_list_only_as_they_reach_a_grain_or_a_wall() {
+    let p = params(ContactModel::HertzMindlin, &GLASS, 0.5, 1.0);
+    let skin = 0.1 * RADIUS;
+    let (gap, dt) = (20.0 * skin, 1e-7);
+    // A quarter of the skin (as `solver`'s) a step: past half the skin by the fourth step.
+    let v = 0.25 * skin / dt;
+    let floor = -(RADIUS + 60.0 * skin);
+    let mut ps = ParticleSet::default();
+    ps.push(DVec3::ZERO, RADIUS, RHO);
+    ps.push(DVec3::new(2.0 * RADIUS + gap, 0.0, 0.0), RADIUS, RHO);
+    ps.push(
+        DVec3::new(-10.0 * RADIUS, 0.0, floor + RADIUS + 1.5 * gap),
+        RADIUS,
+        RHO,
+    );
+    ps.vel[1] = -DVec3::X * v;
+    ps.vel[2] = -DVec3::Z * v;
+    let wall = plane(DVec3::Z * floor, DVec3::Z, p);
+    let mut w = World::new(ps, vec![wall], p, solver(dt, DVec3::ZERO));
+    let start = w.contacts.rebuilds;
+    let (mut pair_at, mut wall_at) = (None, None);
+    for step in 1..=200 {
+        w.step().expect("finite");
+        let x = &w.particles.pos;
+        let pair_overlap = 2.0 * RADIUS - (x[1] - x[0]).length();
+        let wall_overlap = RADIUS - (x[2].z - floor);
+        if pair_at.is_none() && pair_overlap > 0.0 {
+            let hertz = 4.0 / 3.0 * p.e_star * (0.5 * RADIUS).sqrt() * pair_overlap.powf(1.5);
+            let f = w.contacts.pair_force_sum(0).x;
+            assert!(
+                (f + hertz).abs() <= 1e-9 * hertz,
+                "pair force {f} N against Hertz {hertz} N"
+            );
+            pair_at = Some(step);
+        }
+        if wall_at.is_none() && wall_overlap > 0.0 {
+            let hertz = 4.0 / 3.0 * p.e_star * RADIUS.sqrt() * wall_overlap.powf(1.5);
+            let f = w.last.wall_force[0].z;
+            assert!(
+                (f - hertz).abs() <= 1e-9 * hertz,
+                "wall force {f} N against Hertz {hertz} N"
+            );
+            wall_at = Some(step);
+        }
+        // A rebuild at each first touch, none in flight (past half the skin from the fourth
+        // step on: the old rule rebuilt there).
+        let met = pair_at.is_some() as u64 + wall_at.is_some() as u64;
+        assert_eq!(w.contacts.rebuilds, start + met, "rebuilds at step {step}");
+        if step > 3 && met == 0 {
+            assert_eq!(
+                w.contacts.moved_far(),
+                &[1, 2],
+                "both are past half the skin"
+            );
+        }
+    }
+    let (pair_at, wall_at) = (
+        pair_at.expect("the grains met"),
+        wall_at.expect("the wall was hit"),
+    );
+    println!("touched at steps {pair_at} and {wall_at}, the only rebuilds in 200 steps");
+    assert!(pair_at < wall_at, "the two contacts begin apart");
+}
+
+/// Grains shot through the peer bed at 1–3 m/s (one to three half-skins every 25 steps): the
+/// pair list is tested around the grains that moved past half the skin, and rebuilt only when
+/// one nears a grain or a wall it has no pair with, or the tests have cost a rebuild. The
+/// trajectories are those of a list rebuilt at every step, to the bit: no contact is missed.
+#[test]
+fn grains_shot_through_the_bed_move_as_with_a_list_rebuilt_every_step() {
+    use grainbreak::io::packing::parse_packing_text;
+    use grainbreak::protocol::bench::{PEER_PACKING_CSV, bench_world};
+    let rows = parse_packing_text(PEER_PACKING_CSV);
+    let shot = || {
+        let mut w = bench_world(&rows, 1);
+        // Neither world renumbers its particles, so the two compare index by index.
+        w.spatial_sort_min = usize::MAX;
+        let n = w.particles.len();
+        for k in 0..40 {
+            // Directions spread over the sphere (a golden-angle spiral).
+            let (a, z) = (2.399_963 * k as f64, 1.0 - (2 * k + 1) as f64 / 40.0);
+            let s = (1.0 - z * z).sqrt();
+            let speed = 1.0 + (k % 3) as f64;
+            w.particles.vel[(k * 2477 + 13) % n] = DVec3::new(s * a.cos(), s * a.sin(), z) * speed;
+        }
+        w
+    };
+    let (mut kept, mut fresh) = (shot(), shot());
+    let start = kept.contacts.rebuilds;
+    let mut tested = 0;
+    for _ in 0..400 {
+        kept.step().expect("finite");
+        tested += !kept.contacts.moved_far().is_empty() as usize;
+        fresh.contacts.invalidate();
+        fresh.step().expect("finite");
+        assert_eq!(
+            kept.particles.pos, fresh.particles.pos,
+            "step {}",
+            kept.step
+        );
+    }
+    assert_eq!(kept.particles.vel, fresh.particles.vel);
+    assert_eq!(kept.particles.omega, fresh.particles.omega);
+    assert_eq!(kept.last.wall_force, fresh.last.wall_force);
+    let rebuilds = kept.contacts.rebuilds - start;
+    println!(
+        "{rebuilds} rebuilds in 400 steps, {tested} steps kept the list with grains past half the skin"
+    );
+    assert!(
+        tested > 100,
+        "the grains past half the skin were tested on {tested} steps"
+    );
+    assert!(
+        (1..40).contains(&rebuilds),
+        "{rebuilds} rebuilds, against one a step for the fresh list"
+    );
+}
+
 /// A sphere squeezed by `delta0` (m) between two fixed planes with linear springs (`k_s =
 /// k_n/20`, so its sliding and rolling modes stay below its normal one), restitution 0.5,
 /// local damping 0.7, no gravity, and the step `dt` (s); it starts at rest, `dz` (m) above

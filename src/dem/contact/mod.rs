@@ -519,6 +519,20 @@ pub struct ContactSet {
     /// The thread count, rebuild and particle count that `boundary` was made for.
     #[serde(skip)]
     boundary_for: Option<(usize, u64, usize)>,
+    /// The particles that had moved more than [`ContactSet::displacement_limit`] since the
+    /// last rebuild at the last [`ContactSet::needs_rebuild`], in order.
+    #[serde(skip)]
+    moved_far: Vec<u32>,
+    /// Per chunk of [`PARTICLE_CHUNK`] particles, how many of `moved_far` it holds (scratch).
+    #[serde(skip)]
+    moved_count: Vec<u32>,
+    /// Tests of particles past the displacement limit since the last rebuild (see
+    /// [`far_tests_limit`]).
+    far_tests: u64,
+    /// The grid of the positions of the last rebuild (derived, so not saved: made again at
+    /// the first test after a checkpoint is read).
+    #[serde(skip)]
+    near_grid: Option<detection::Grid>,
 }
 
 impl ContactSet {
@@ -530,29 +544,120 @@ impl ContactSet {
         }
     }
 
-    /// True when some particle has moved more than half the skin since the last rebuild,
-    /// or the particle count changed.
-    pub fn needs_rebuild(&self, pos: &[DVec3]) -> bool {
+    /// True when the list may miss a pair, and must be rebuilt: the particle count changed,
+    /// or a particle that has moved more than [`ContactSet::displacement_limit`] since the
+    /// last rebuild is within [`ContactSet::growth_allowance`] of one it has no pair with,
+    /// or testing such particles one by one has cost about as much as a rebuild
+    /// ([`far_tests_limit`]).
+    ///
+    /// Every pair that the list lacks was at least `r_i + r_j + skin` apart at the rebuild,
+    /// so while both particles stay within the limit it is still `growth_allowance` apart.
+    /// The few that move further, such as grains flying off a free surface, are tested
+    /// against their neighbours where they are now instead ([`detection::Grid::visit_near`]
+    /// over the positions of the rebuild), so that a few fast grains no longer rebuild the
+    /// list of a million. Their pairs with walls are the caller's to test
+    /// ([`ContactSet::moved_far`]). The answer depends on the state alone, not on threads.
+    pub fn needs_rebuild(&mut self, particles: &ParticleSet) -> bool {
+        let pos = &particles.pos;
+        self.moved_far.clear();
         if self.reference_pos.len() != pos.len() {
             return true;
         }
         let lim = self.displacement_limit().powi(2);
-        // In the chunks of the integration, on the threads that just moved them.
-        let moved = std::sync::atomic::AtomicBool::new(false);
+        // Counted in the chunks of the integration, on the threads that just moved them.
+        self.moved_count
+            .resize(pos.len().div_ceil(PARTICLE_CHUNK), 0);
         let chunks: Vec<_> = pos
             .chunks(PARTICLE_CHUNK)
             .zip(self.reference_pos.chunks(PARTICLE_CHUNK))
+            .zip(&mut self.moved_count)
             .collect();
-        for_each_affine(chunks, |_, (now, then)| {
-            if now
+        for_each_affine(chunks, |_, ((now, then), count)| {
+            *count = now
                 .iter()
                 .zip(then)
-                .any(|(a, b)| (*a - *b).length_squared() > lim)
-            {
-                moved.store(true, std::sync::atomic::Ordering::Relaxed);
-            }
+                .filter(|(a, b)| (**a - **b).length_squared() > lim)
+                .count() as u32;
         });
-        moved.into_inner()
+        let moved: u64 = self.moved_count.iter().map(|&c| c as u64).sum();
+        if moved == 0 {
+            return false;
+        }
+        self.far_tests += moved;
+        if self.far_tests > far_tests_limit(pos.len()) {
+            return true;
+        }
+        for (c, _) in self.moved_count.iter().enumerate().filter(|e| *e.1 > 0) {
+            let first = c * PARTICLE_CHUNK;
+            let end = (first + PARTICLE_CHUNK).min(pos.len());
+            self.moved_far.extend(
+                (first..end)
+                    .filter(|&k| (pos[k] - self.reference_pos[k]).length_squared() > lim)
+                    .map(|k| k as u32),
+            );
+        }
+        if self.misses_a_pair(particles) {
+            self.moved_far.clear();
+            return true;
+        }
+        false
+    }
+
+    /// The particles past the displacement limit at the last [`ContactSet::needs_rebuild`]
+    /// that answered no (empty after a yes), in order.
+    pub fn moved_far(&self) -> &[u32] {
+        &self.moved_far
+    }
+
+    /// True when a particle of `moved_far` is within the growth allowance of another one
+    /// that it has no pair with.
+    fn misses_a_pair(&mut self, particles: &ParticleSet) -> bool {
+        let (pos, radius) = (&particles.pos, &particles.radius);
+        let margin = self.growth_allowance;
+        let close = |a: usize, b: usize| {
+            let cut = radius[a] + radius[b] + margin;
+            (pos[a] - pos[b]).length_squared() < cut * cut
+        };
+        let (first_start, j) = (&self.first_start, &self.j);
+        let listed = |a: u32, b: u32| {
+            let (a, b) = (a.min(b) as usize, a.max(b));
+            let run = first_start
+                .get(a..a + 2)
+                .map_or(0..0, |r| r[0] as usize..r[1] as usize);
+            j.get(run).is_some_and(|run| run.binary_search(&b).is_ok())
+        };
+        // A partner within the limit is within it of where it was at the rebuild, and has
+        // grown by at most half the allowance since.
+        let reach = self.displacement_limit() + 2.0 * margin;
+        let reference = &self.reference_pos;
+        let grid = self
+            .near_grid
+            .get_or_insert_with(|| detection::Grid::new(reference, radius, self.skin).into_index());
+        for &f in &self.moved_far {
+            let (x, r) = (pos[f as usize], radius[f as usize]);
+            let mut missed = false;
+            grid.visit_near(x, r, reach, reference, radius, |b| {
+                missed |= b != f && close(f as usize, b as usize) && !listed(f, b);
+            });
+            if missed {
+                return true;
+            }
+        }
+        // Two that both moved far, found along x.
+        let mut by_x = std::mem::take(&mut self.moved_far);
+        by_x.sort_by(|&a, &b| pos[a as usize].x.total_cmp(&pos[b as usize].x));
+        let r_max = by_x.iter().map(|&k| radius[k as usize]).fold(0.0, f64::max);
+        let missed = by_x.iter().enumerate().any(|(e, &a)| {
+            let x = pos[a as usize].x;
+            let reach = radius[a as usize] + r_max + margin;
+            by_x[e + 1..]
+                .iter()
+                .take_while(|&&b| pos[b as usize].x - x < reach)
+                .any(|&b| close(a as usize, b as usize) && !listed(a, b))
+        });
+        by_x.sort_unstable();
+        self.moved_far = by_x;
+        missed
     }
 
     /// How far a particle may move from its position at the last rebuild before the list must
@@ -569,6 +674,7 @@ impl ContactSet {
         // first entries (`self.i`, `self.j`, `self.spring`: a rebuild allocates no list of
         // them), and, apart, the full histories of the few with a rolling spring or a
         // reference overlap.
+        self.near_grid = None;
         let index = IdIndex::new(&particles.id);
         let new_of: Vec<u32> = old_ids
             .par_iter()
@@ -642,7 +748,9 @@ impl ContactSet {
         self.torque = Vec::new();
         self.normal_force = Vec::new();
 
-        let pairs = detection::find_pairs(&particles.pos, &particles.radius, self.skin);
+        let grid = detection::Grid::new(&particles.pos, &particles.radius, self.skin);
+        let pairs = grid.pairs();
+        let grid = grid.into_index();
         debug_assert!(pairs.is_sorted(), "the index needs pairs sorted by (i, j)");
         self.i = pairs.par_iter().map(|p| p.0).collect();
         self.j = pairs.par_iter().map(|p| p.1).collect();
@@ -712,6 +820,8 @@ impl ContactSet {
 
         self.index_checked = Some(np);
         self.reference_pos = particles.pos.clone();
+        self.near_grid = Some(grid);
+        self.far_tests = 0;
         self.make_chunks();
         self.held = vec![u8::MAX; np.div_ceil(8)];
         self.rebuilds += 1;
@@ -720,6 +830,7 @@ impl ContactSet {
     /// Makes the next [`ContactSet::needs_rebuild`] answer yes.
     pub fn invalidate(&mut self) {
         self.reference_pos.clear();
+        self.near_grid = None;
     }
 
     /// Marks the particles whose pairs lie in more than one thread's share of the pair chunks,
@@ -1248,6 +1359,16 @@ impl ContactSet {
             .map(|&p| (p as usize, true))
             .chain((c..d).map(|p| (p, false)))
     }
+}
+
+/// How many tests of particles past the displacement limit, summed over the checks since the
+/// last rebuild, [`ContactSet::needs_rebuild`] makes for `n` particles before it rebuilds
+/// instead: one test costs about what a rebuild costs per particle (0.1–0.4 µs against
+/// 0.3–0.4 µs on the Zen 5 host, in and out of the cache), and a rebuild costs a few hundred
+/// µs more whatever its size, so the tests of a list cost at most about one more rebuild
+/// (the rule of renting skis until their price is spent), whatever the particles do.
+pub fn far_tests_limit(n: usize) -> u64 {
+    n as u64 + 1024
 }
 
 /// Where the pair stage's chunks of a list of `np` pairs begin, and `np` last: every

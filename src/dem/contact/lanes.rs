@@ -1215,22 +1215,35 @@ unsafe fn sort_pairs_avx2<const PREFETCH: bool>(
     // of the pair list are below the particle count, so every load lies in its array. Before
     // the block at `k0` each list holds at most `k0` indices, so its 16-byte store ends at
     // most at `k0 + LANES <= n <= PAIR_CHUNK`.
+    // What the sort and the staging read of particle `k`.
+    let fetch = |k: u32| {
+        let k = k as usize;
+        prefetch(&p.pos, k);
+        prefetch(&p.radius, k);
+        prefetch(&p.vel, k);
+        prefetch(&p.omega, k);
+        prefetch(&p.inertial_mass, k);
+        if let Some(sums) = ch.sums {
+            sums.prefetch(k);
+        }
+    };
     unsafe {
         let lane = _mm_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7);
         for k0 in (0..full).step_by(LANES) {
             let mut near = 0u32;
-            // The second particles of the pairs ahead, scattered in memory where the first
-            // ones are in order: their data are fetched for this sort and for the staging.
-            let ahead = ch.j.get(k0 + SORT_AHEAD..k0 + SORT_AHEAD + LANES);
-            for &b in ahead.filter(|_| PREFETCH).unwrap_or_default() {
-                let b = b as usize;
-                prefetch(&p.pos, b);
-                prefetch(&p.radius, b);
-                prefetch(&p.vel, b);
-                prefetch(&p.omega, b);
-                prefetch(&p.inertial_mass, b);
-                if let Some(sums) = ch.sums {
-                    sums.prefetch(b);
+            if PREFETCH {
+                // The second particles of the pairs ahead, scattered in memory where the first
+                // ones are in order: their data are fetched for this sort and for the staging.
+                let ahead = ch.j.get(k0 + SORT_AHEAD..k0 + SORT_AHEAD + LANES);
+                ahead.unwrap_or_default().iter().copied().for_each(fetch);
+                // The first particle ahead, and this block's springs (two to a line), for the
+                // staging after the sort: streams the hardware did not fetch in time (on a
+                // million grains the pair stage took 11.0 s per 200 steps against 12.0).
+                if let Some(&a) = ch.i.get(k0 + SORT_AHEAD) {
+                    fetch(a);
+                }
+                for q in (0..LANES).step_by(2) {
+                    prefetch(&ch.spring[..], k0 + q);
                 }
             }
             for h in (0..LANES).step_by(4) {

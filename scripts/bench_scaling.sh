@@ -4,7 +4,8 @@
 # usage: scripts/bench_scaling.sh OUTDIR [THREADS=1] [POLY_PACKING]
 #
 # Runs `grainbreak bench` on the peer bed tiled 1 × 1, 3 × 3 and 10 × 10 (10,000, 90,000 and
-# 1,000,000 grains; warm-up long enough for the tile seams to settle), under /usr/bin/time -v
+# 1,000,000 grains; warm-up long enough for the tile seams to settle, and timed runs long
+# enough to hold their share of the Verlet rebuilds, two or more), under /usr/bin/time -v
 # for the peak memory, then (when POLY_PACKING is given, e.g. the packing_initial.csv of
 # `grainbreak run examples/bench_polydisperse.toml`) the polydisperse sample beside a fresh
 # monodisperse run. One JSON object per run in OUTDIR/*.json, the time -v output in *.time.
@@ -18,8 +19,8 @@ run() { # NAME ARGS...
   echo "$name: $(cat "$OUT/$name.json")"
 }
 run tiles1 --tiles 1 --warmup 1000 --steps 4000
-run tiles3 --tiles 3 --warmup 1000 --steps 1000
-run tiles10 --tiles 10 --warmup 400 --steps 200
+run tiles3 --tiles 3 --warmup 1000 --steps 2000
+run tiles10 --tiles 10 --warmup 400 --steps 1000
 if [ -n "$POLY" ]; then
   run mono --tiles 1 --warmup 1000 --steps 4000
   run poly --packing "$POLY" --warmup 1000 --steps 4000

@@ -3,6 +3,7 @@
 //! drift too), Cundall's local damping and the critical time step.
 
 use crate::dem::contact::law::LinearContact;
+use crate::dem::contact::prefetch;
 use crate::dem::materials::{ContactModel, Material, rayleigh_time_step};
 use crate::dem::parallel::for_each_affine;
 use crate::dem::particles::ParticleSet;
@@ -221,6 +222,12 @@ unsafe fn store8(v: &mut [DVec3], k0: usize, c: [std::arch::x86_64::__m512d; 3])
     }
 }
 
+/// Particles ahead of [`finish_avx512`] whose data it asks the core to fetch: out of the cache
+/// the hardware's own prefetches did not keep up with its eight streams (a million grains'
+/// gather took 1.88 and 2.04 s per 200 steps against 2.32 and 2.36 s without; 10,000 grains
+/// in the cache, 0.34–0.38 s per 4,000 steps against 0.36–0.39).
+const FINISH_AHEAD: usize = 128;
+
 /// [`finish`] eight particles at a time with AVX-512, the rest one at a time: the operations of
 /// [`finish_from`] lane by lane, and its sums in particle order.
 ///
@@ -271,6 +278,21 @@ unsafe fn finish_avx512(c: &Finish, p: FinishChunk) -> FinishSums {
     // SAFETY: `k0 + 8 <= full <= n`, the length of every slice of `p`.
     unsafe {
         for k0 in (0..full).step_by(8) {
+            // The streams `FINISH_AHEAD` particles ahead (past the chunk's end, the next
+            // chunk's, which follow in memory): the lines of the eight particles of each.
+            let a = k0 + FINISH_AHEAD;
+            for o in [0, 3, 6] {
+                prefetch(p.force, a + o);
+                prefetch(p.torque, a + o);
+                prefetch(p.vel, a + o);
+                prefetch(p.omega, a + o);
+                if c.look_ahead {
+                    prefetch(p.pos, a + o);
+                }
+            }
+            prefetch(p.mass, a);
+            prefetch(p.inertial_mass, a);
+            prefetch(p.inertia, a);
             let (mut f, mut t) = (load8(p.force, k0), load8(p.torque, k0));
             let (mut v, mut om) = (load8(p.vel, k0), load8(p.omega, k0));
             let m = _mm512_loadu_pd(p.mass.as_ptr().add(k0));

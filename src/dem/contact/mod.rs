@@ -603,8 +603,8 @@ impl ContactSet {
         false
     }
 
-    /// The particles past the displacement limit at the last [`ContactSet::needs_rebuild`]
-    /// that answered no (empty after a yes), in order.
+    /// The particles past the displacement limit at the last [`ContactSet::needs_rebuild`],
+    /// in order, when it kept the list (empty after a rebuild).
     pub fn moved_far(&self) -> &[u32] {
         &self.moved_far
     }
@@ -822,6 +822,7 @@ impl ContactSet {
         self.reference_pos = particles.pos.clone();
         self.near_grid = Some(grid);
         self.far_tests = 0;
+        self.moved_far.clear();
         self.make_chunks();
         self.held = vec![u8::MAX; np.div_ceil(8)];
         self.rebuilds += 1;

@@ -94,6 +94,33 @@ struct Level {
     r_max: f64,
 }
 
+impl Level {
+    /// On a dense level, calls `run(a, b)` with the buckets `a..b` of each row (along x) of the
+    /// cells `lo..=hi`, clipped to the level's box: one run of items a row, rows in order.
+    fn dense_rows(&self, lo: [i64; 3], hi: [i64; 3], mut run: impl FnMut(usize, usize)) {
+        let Slots::Dense {
+            lo: box_lo,
+            hi: box_hi,
+            ..
+        } = &self.slots
+        else {
+            return;
+        };
+        let clip = |k: usize| (lo[k].max(box_lo[k]), hi[k].min(box_hi[k]));
+        let ((xa, xb), (ya, yb), (za, zb)) = (clip(0), clip(1), clip(2));
+        if xa > xb {
+            return;
+        }
+        for z in za..=zb {
+            for y in ya..=yb {
+                let a = self.slots.of([xa, y, z]);
+                let b = self.slots.of([xb, y, z]) + 1;
+                run(self.start[a] as usize, self.start[b] as usize);
+            }
+        }
+    }
+}
+
 #[inline]
 fn hash(c: [i64; 3], mask: u64) -> usize {
     let h = (c[0] as u64).wrapping_mul(0x9E37_79B1_85EB_CA87)
@@ -248,24 +275,7 @@ impl Grid {
                 continue;
             }
             match level.slots {
-                Slots::Dense {
-                    lo: box_lo,
-                    hi: box_hi,
-                    ..
-                } => {
-                    let clip = |k: usize| (lo[k].max(box_lo[k]), hi[k].min(box_hi[k]));
-                    let ((xa, xb), (ya, yb), (za, zb)) = (clip(0), clip(1), clip(2));
-                    if xa > xb {
-                        continue;
-                    }
-                    for z in za..=zb {
-                        for y in ya..=yb {
-                            let a = level.slots.of([xa, y, z]);
-                            let b = level.slots.of([xb, y, z]) + 1;
-                            scan(level.start[a] as usize, level.start[b] as usize, None);
-                        }
-                    }
-                }
+                Slots::Dense { .. } => level.dense_rows(lo, hi, |a, b| scan(a, b, None)),
                 Slots::Hashed { mask } => {
                     for cz in lo[2]..=hi[2] {
                         for cy in lo[1]..=hi[1] {
@@ -328,31 +338,13 @@ impl Grid {
                             }
                         };
                         match level.slots {
-                            Slots::Dense { lo, hi, .. } => {
-                                // Each row of three neighbouring cells, clipped to the box, is one
-                                // run of items.
-                                let near = |k: usize| {
-                                    (
-                                        c[k].saturating_sub(1).max(lo[k]),
-                                        c[k].saturating_add(1).min(hi[k]),
-                                    )
-                                };
-                                let ((xa, xb), (ya, yb), (za, zb)) = (near(0), near(1), near(2));
-                                if xa > xb {
-                                    continue;
-                                }
-                                for z in za..=zb {
-                                    for y in ya..=yb {
-                                        let a = level.slots.of([xa, y, z]);
-                                        let b = level.slots.of([xb, y, z]) + 1;
-                                        scan(
-                                            level.start[a] as usize,
-                                            level.start[b] as usize,
-                                            None,
-                                        );
-                                    }
-                                }
-                            }
+                            // Each row of three neighbouring cells, clipped to the box, is
+                            // one run of items.
+                            Slots::Dense { .. } => level.dense_rows(
+                                c.map(|v| v.saturating_sub(1)),
+                                c.map(|v| v.saturating_add(1)),
+                                |a, b| scan(a, b, None),
+                            ),
                             Slots::Hashed { mask } => {
                                 for dz in -1..=1 {
                                     for dy in -1..=1 {

@@ -1211,10 +1211,6 @@ unsafe fn sort_pairs_avx2<const PREFETCH: bool>(
     let n = ch.i.len();
     let full = n - n % LANES;
     debug_assert!(decaying.len() >= n && n <= PAIR_CHUNK);
-    // SAFETY: `k0 + LANES <= n` for the reads of `i`, `j` and `decaying`; the particle indices
-    // of the pair list are below the particle count, so every load lies in its array. Before
-    // the block at `k0` each list holds at most `k0` indices, so its 16-byte store ends at
-    // most at `k0 + LANES <= n <= PAIR_CHUNK`.
     // What the sort and the staging read of particle `k`.
     let fetch = |k: u32| {
         let k = k as usize;
@@ -1227,6 +1223,10 @@ unsafe fn sort_pairs_avx2<const PREFETCH: bool>(
             sums.prefetch(k);
         }
     };
+    // SAFETY: `k0 + LANES <= n` for the reads of `i`, `j` and `decaying`; the particle indices
+    // of the pair list are below the particle count, so every load lies in its array. Before
+    // the block at `k0` each list holds at most `k0` indices, so its 16-byte store ends at
+    // most at `k0 + LANES <= n <= PAIR_CHUNK`.
     unsafe {
         let lane = _mm_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7);
         for k0 in (0..full).step_by(LANES) {

@@ -513,15 +513,14 @@ impl World {
     pub fn update_neighbours(&mut self) {
         let n = self.particles.len();
         let half = self.contacts.displacement_limit();
+        let mut stale = self
+            .wall_candidates
+            .stale(&self.walls, n, PARTICLE_CHUNK, half);
         let mut rebuild = self.contacts.needs_rebuild(&self.particles);
-        let mut made = false;
         if !rebuild && !self.contacts.moved_far().is_empty() {
-            if self
-                .wall_candidates
-                .stale(&self.walls, n, PARTICLE_CHUNK, half)
-            {
+            // The far-moved particles are tested against candidates of the walls as they are.
+            if std::mem::take(&mut stale) {
                 self.make_wall_candidates();
-                made = true;
             }
             rebuild = self.wall_candidates.misses(
                 self.contacts.moved_far(),
@@ -538,12 +537,7 @@ impl World {
             self.contacts.rebuild(&self.particles, &self.list_ids);
             self.list_ids = self.particles.id.clone();
         }
-        if rebuild
-            || !made
-                && self
-                    .wall_candidates
-                    .stale(&self.walls, n, PARTICLE_CHUNK, half)
-        {
+        if rebuild || stale {
             self.make_wall_candidates();
         }
     }
@@ -731,21 +725,14 @@ impl World {
     /// Call it between steps, not while the particles are ahead ([`World::look_ahead`]).
     /// Returns the particles raised.
     pub fn stabilise_inertia(&mut self, limit: f64) -> usize {
-        let (dt, alpha) = (self.solver.dt, self.solver.local_damping);
         let laws = self.laws();
         let mut raised = 0;
         for _pass in 0..4 {
-            let p = &self.particles;
             // Each particle on its own: the same factors on any number of threads.
-            let found: Vec<(usize, f64, f64)> = (0..p.len())
+            let found: Vec<(usize, f64, f64)> = (0..self.particles.len())
                 .into_par_iter()
                 .filter_map(|k| {
-                    let two = TwoStep {
-                        mass: p.inertial_mass[k],
-                        inertia: p.inertia[k],
-                        dt,
-                        alpha,
-                    };
+                    let two = self.two_step(k);
                     if two.bound(self.contact_links(k, &laws)) <= limit {
                         return None;
                     }
@@ -776,15 +763,17 @@ impl World {
     /// The two-step index ([`TwoStep::index`]) of particle `k` on its contacts of the last
     /// step, with the world's time step and local damping.
     pub fn two_step_index(&self, k: usize) -> f64 {
-        let p = &self.particles;
-        let laws = self.laws();
-        let two = TwoStep {
-            mass: p.inertial_mass[k],
-            inertia: p.inertia[k],
+        self.two_step(k).index(self.contact_links(k, &self.laws()))
+    }
+
+    /// Particle `k`'s inertia with the world's time step and local damping.
+    fn two_step(&self, k: usize) -> TwoStep {
+        TwoStep {
+            mass: self.particles.inertial_mass[k],
+            inertia: self.particles.inertia[k],
             dt: self.solver.dt,
             alpha: self.solver.local_damping,
-        };
-        two.index(self.contact_links(k, &laws))
+        }
     }
 
     /// The force laws of the grain pairs and of each wall, in the walls' order.

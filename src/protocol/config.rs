@@ -286,7 +286,7 @@ pub struct SolverConfig {
     pub max_overlap_ratio: f64,
     /// Largest two-step stability index a particle may keep: at each check, a particle whose
     /// contacts (dashpots and springs summed, local damping included) come within this
-    /// fraction of the step's period-2 limit gets a larger inertial mass; (0, 1], 0 = off.
+    /// fraction of the step's period-2 limit gets a larger inertial mass; 0 ≤ value ≤ 1, 0 = off.
     pub stability_limit: f64,
     /// Verlet skin as a fraction of the smallest diameter.
     pub skin_fraction: f64,

@@ -10,4 +10,5 @@ pub mod results;
 pub mod statistics;
 pub mod stress;
 pub mod tables;
+pub mod union;
 pub mod weibull;

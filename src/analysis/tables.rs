@@ -19,8 +19,30 @@ pub struct CompressionRow {
     pub sigma_bottom_pa: f64,
     /// Ring radial stress, Pa.
     pub sigma_h_pa: f64,
-    /// Void ratio (fines lost by `apollonian` count as solid).
+    /// Void ratio of the geometric solid: the union of the spheres inside the cell, plus the
+    /// volume declared lost as fines (`apollonian`).
     pub void_ratio: f64,
+    /// Nominal void ratio: the sum of the sphere volumes (plus lost fines) as the solid.
+    #[serde(default)]
+    pub void_ratio_nominal: f64,
+    /// Void ratio of the spheres alone (the union, without the lost fines).
+    #[serde(default)]
+    pub void_ratio_spheres: f64,
+    /// Solid that takes no space, `(ΣV − V(∪B ∩ cell))/V_solid`.
+    #[serde(default)]
+    pub hidden_volume_fraction: f64,
+    /// Overlaps of sibling fragments (of one parent), over the solid.
+    #[serde(default)]
+    pub lens_sibling_fraction: f64,
+    /// Overlaps of every other pair, over the solid.
+    #[serde(default)]
+    pub lens_ordinary_fraction: f64,
+    /// Parts of spheres beyond the platens and the ring, over the solid.
+    #[serde(default)]
+    pub wall_cap_fraction: f64,
+    /// Volume declared lost as fines, m³.
+    #[serde(default)]
+    pub lost_volume_m3: f64,
     /// `1 − H/H₀`.
     pub axial_strain: f64,
     /// `σ_h/σ_v`.
@@ -39,6 +61,27 @@ pub struct CompressionRow {
     pub height_m: f64,
     /// Mass fraction of the sample that has been part of a crushed grain (lost fines included).
     pub crushed_fraction: f64,
+    /// Volume the fragments born since the last state hid at birth, which their releases
+    /// opened, m³.
+    #[serde(default)]
+    pub release_volume_m3: f64,
+    /// `Σ σ_v ΔV` of those births: the work of opening that volume against `σ_v`, J.
+    #[serde(default)]
+    pub release_sigma_dv_j: f64,
+    /// Elastic energy the releases put in since the last state, J.
+    #[serde(default)]
+    pub release_work_j: f64,
+    /// Fastest particle in an unfinished release at a check since the last state, m/s.
+    #[serde(default)]
+    pub release_peak_speed_m_s: f64,
+    /// Largest separation inertial number `v_rel √(ρ_inertial/σ_v)` of a release since the
+    /// last state.
+    #[serde(default)]
+    pub release_inertial_number: f64,
+    /// Crushes since the last state of grains that touched (or were) a fragment whose release
+    /// was unfinished.
+    #[serde(default)]
+    pub crushes_near_release: usize,
     /// Size at 10 % passing, m (empty when below the finest sieve).
     pub d10_m: Option<f64>,
     /// Size at 30 % passing, m.

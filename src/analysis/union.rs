@@ -25,7 +25,7 @@ use std::f64::consts::PI;
 
 /// The oedometer cell as a region: inside a vertical cylinder about the z axis and between two
 /// horizontal planes, m.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CellRegion {
     /// Ring radius, m.
     pub radius_m: f64,
@@ -121,8 +121,8 @@ pub fn union_volume(
         }
     }
     v.multiple_m3 = multiple_overlaps(pos, radius, &neighbours, cell);
-    v.union_m3 = v.spheres_m3 - v.outside_m3 - v.lens_sibling_m3 - v.lens_ordinary_m3
-        + v.multiple_m3;
+    v.union_m3 =
+        v.spheres_m3 - v.outside_m3 - v.lens_sibling_m3 - v.lens_ordinary_m3 + v.multiple_m3;
     v
 }
 
@@ -235,7 +235,9 @@ fn overlapping_pairs(pos: &[DVec3], radius: &[f64]) -> Vec<(usize, usize)> {
     let size = 2.0 * r_max;
     let mut grid: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
     for (k, &x) in pos.iter().enumerate() {
-        grid.entry(crate::math::grid_cell(x, size)).or_default().push(k);
+        grid.entry(crate::math::grid_cell(x, size))
+            .or_default()
+            .push(k);
     }
     let mut pairs = Vec::new();
     for (a, &x) in pos.iter().enumerate() {
@@ -245,9 +247,11 @@ fn overlapping_pairs(pos: &[DVec3], radius: &[f64]) -> Vec<(usize, usize)> {
             for dy in -1..=1 {
                 for dz in -1..=1 {
                     if let Some(list) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                        near.extend(list.iter().copied().filter(|&b| {
-                            b > a && (pos[b] - x).length() < radius[a] + radius[b]
-                        }));
+                        near.extend(
+                            list.iter().copied().filter(|&b| {
+                                b > a && (pos[b] - x).length() < radius[a] + radius[b]
+                            }),
+                        );
                     }
                 }
             }
@@ -319,7 +323,11 @@ pub fn three_balls_meet(c: [DVec3; 3], r: [f64; 3]) -> bool {
         let be = (a11 * b2 - a12 * b1) / det;
         candidates.push(c[0] + e1 * al + e2 * be);
     }
-    candidates.into_iter().map(worst).fold(f64::INFINITY, f64::min) < 0.0
+    candidates
+        .into_iter()
+        .map(worst)
+        .fold(f64::INFINITY, f64::min)
+        < 0.0
 }
 
 /// `∫_cell g(n)` over the points covered three or more times: each sphere in a meeting triple
@@ -347,17 +355,32 @@ fn multiple_overlaps(
                     continue;
                 }
                 // The triple's common part lies in each pair's lens bound.
-                let mut bx = [f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY];
+                let mut bx = [
+                    f64::NEG_INFINITY,
+                    f64::INFINITY,
+                    f64::NEG_INFINITY,
+                    f64::INFINITY,
+                ];
                 for (p, q) in [(a, b), (a, c), (b, c)] {
                     let (cen, reach) = lens_bound(pos[p], radius[p], pos[q], radius[q]);
                     let lb = bound_box(cen, reach);
-                    bx = [bx[0].max(lb[0]), bx[1].min(lb[1]), bx[2].max(lb[2]), bx[3].min(lb[3])];
+                    bx = [
+                        bx[0].max(lb[0]),
+                        bx[1].min(lb[1]),
+                        bx[2].max(lb[2]),
+                        bx[3].min(lb[3]),
+                    ];
                 }
                 for &k in &t {
                     partners[k].extend(t.iter().filter(|&&q| q != k));
                     boxes[k] = Some(match boxes[k] {
                         None => bx,
-                        Some(o) => [o[0].min(bx[0]), o[1].max(bx[1]), o[2].min(bx[2]), o[3].max(bx[3])],
+                        Some(o) => [
+                            o[0].min(bx[0]),
+                            o[1].max(bx[1]),
+                            o[2].min(bx[2]),
+                            o[3].max(bx[3]),
+                        ],
                     });
                 }
             }
@@ -367,7 +390,12 @@ fn multiple_overlaps(
     for k in 0..n {
         let Some(bx) = boxes[k] else { continue };
         let own = bound_box(pos[k], radius[k]);
-        let bx = [bx[0].max(own[0]), bx[1].min(own[1]), bx[2].max(own[2]), bx[3].min(own[3])];
+        let bx = [
+            bx[0].max(own[0]),
+            bx[1].min(own[1]),
+            bx[2].max(own[2]),
+            bx[3].min(own[3]),
+        ];
         partners[k].sort_unstable();
         partners[k].dedup();
         let mut balls = vec![(pos[k], radius[k])];
@@ -519,10 +547,18 @@ mod tests {
     fn triples_meet_only_where_they_share_a_point() {
         let r = [1.0; 3];
         // Three on a line, the outer two apart: pairs meet, the three do not.
-        let line = [DVec3::ZERO, DVec3::new(1.5, 0.0, 0.0), DVec3::new(3.0, 0.0, 0.0)];
+        let line = [
+            DVec3::ZERO,
+            DVec3::new(1.5, 0.0, 0.0),
+            DVec3::new(3.0, 0.0, 0.0),
+        ];
         assert!(!three_balls_meet(line, r));
         // Closer: the outer two overlap, all three share the middle.
-        let close = [DVec3::ZERO, DVec3::new(0.9, 0.0, 0.0), DVec3::new(1.8, 0.0, 0.0)];
+        let close = [
+            DVec3::ZERO,
+            DVec3::new(0.9, 0.0, 0.0),
+            DVec3::new(1.8, 0.0, 0.0),
+        ];
         assert!(three_balls_meet(close, r));
         // An equilateral triangle of side s: the three meet iff s/√3 < r.
         let tri = |s: f64| {
@@ -562,7 +598,11 @@ mod tests {
         let v = union_volume(&pos, &rad, &[NONE; 3], &CellRegion::unbounded());
         let reference = star_volume(&tri, 400, 800);
         assert!(v.multiple_m3 > 0.0);
-        assert!(rel(v.union_m3, reference) < 2e-5, "{} {reference}", v.union_m3);
+        assert!(
+            rel(v.union_m3, reference) < 2e-5,
+            "{} {reference}",
+            v.union_m3
+        );
     }
 
     #[test]
@@ -575,7 +615,11 @@ mod tests {
         let reference = star_volume(&balls, 400, 800);
         // SCIENCE.md §5: four spheres of d/4^{1/3} in the envelope keep 65 % of it.
         assert!((reference / sphere_volume(r) - 0.65).abs() < 0.01);
-        assert!(rel(v.union_m3, reference) < 2e-5, "{} {reference}", v.union_m3);
+        assert!(
+            rel(v.union_m3, reference) < 2e-5,
+            "{} {reference}",
+            v.union_m3
+        );
         assert!(v.multiple_m3 > 0.0 && v.lens_ordinary_m3 == 0.0);
         // Two halves: 69 % of the parent, and only a lens.
         let halves = FragmentPattern::TwoSpheres.fragments(r, [DVec3::X, DVec3::Y, DVec3::Z], 0.0);
@@ -622,7 +666,10 @@ mod tests {
         // (its base radius): its part below z = 0 is within the cap of that height.
         let base = (1.0f64 - 0.75 * 0.75).sqrt();
         let below = free.lens_ordinary_m3 - v.lens_ordinary_m3;
-        assert!(below > 0.0 && below < 0.5 * free.lens_ordinary_m3, "{below}");
+        assert!(
+            below > 0.0 && below < 0.5 * free.lens_ordinary_m3,
+            "{below}"
+        );
         // ... the part of a lens-shaped body below a plane 0.2 under its mid-plane: bounded by
         // the slab of the lens's footprint, 2 base × (base − 0.2) × the lens thickness 0.5.
         assert!(below < 2.0 * base * (base - 0.2) * 0.5);

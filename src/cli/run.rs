@@ -43,12 +43,13 @@ fn progress_reporter(bar: ProgressBar, plain: bool) -> impl FnMut(&StageProgress
             format!("stage {} (target {:.3} MPa)", p.stage, p.target_pa / 1e6)
         };
         let msg = format!(
-            "{what}: step {}, {} particles, σ_top {:.4} MPa, e {:.4}, unbalanced {:.1e}",
+            "{what}: step {}, {} particles, σ_top {:.4} MPa, e_nominal {:.4}, unbalanced {:.1e}, releasing {}",
             p.steps,
             p.particles,
             p.state.sigma_top_pa / 1e6,
-            p.state.void_ratio,
-            p.state.unbalanced_force_ratio
+            p.state.void_ratio_nominal,
+            p.state.unbalanced_force_ratio,
+            p.releasing
         );
         bar.set_position(p.stage as u64);
         checks += 1;
@@ -281,7 +282,13 @@ fn continue_run(
         &test.world.particles.radius,
     )
     .map_err(Failure::run)?;
-    let summary = summary_json(&test, &output, n_threads, wall, result.as_ref().err());
+    let summary = crate::io::summary::RunSummary::new(
+        &test,
+        output.records(),
+        n_threads,
+        wall,
+        result.as_ref().err(),
+    );
     crate::io::atomic::write_bytes_atomic(
         &dir.join("summary.json"),
         serde_json::to_string_pretty(&summary)
@@ -323,96 +330,11 @@ fn continue_run(
         output
             .records()
             .first()
-            .map_or(f64::NAN, |r| r.state.void_ratio),
-        last.map_or(f64::NAN, |r| r.state.void_ratio),
+            .map_or(f64::NAN, |r| r.void_ratio()),
+        last.map_or(f64::NAN, |r| r.void_ratio()),
         dir.display()
     );
     Ok(())
-}
-
-fn summary_json(
-    t: &OedometerTest,
-    out: &RunOutput,
-    threads: usize,
-    wall: f64,
-    error: Option<&anyhow::Error>,
-) -> serde_json::Value {
-    let run_steps = t.world.step - t.loading_start_step;
-    let recs = out.records();
-    let w = &t.world;
-    let c = &t.config;
-    let tm = w.timers;
-    // Built apart: one `json!` of the whole summary passes the macro recursion limit.
-    let solver = serde_json::json!({
-        "time_step_s": w.solver.dt,
-        "time_step_safety": c.solver.time_step_safety,
-        "density_scaling": c.solver.density_scaling,
-        "scaling_min_diameter_m": c.solver.scaling_min_diameter_m,
-        "local_damping": c.solver.local_damping,
-        "equilibrium_tolerance": c.solver.equilibrium_tolerance,
-        "stress_tolerance": c.solver.stress_tolerance,
-        "max_inertial_number": c.solver.max_inertial_number,
-        "max_inertial_number_measured": recs.iter().map(|r| r.inertial_number).fold(0.0, f64::max),
-        "servo_gain": c.solver.servo_gain,
-        "servo_max_boost": c.solver.servo_max_boost,
-        "skin_m": w.solver.skin,
-        "contact_model": format!("{:?}", c.contact.model),
-        "neighbour_rebuilds": w.contacts.rebuilds,
-        "pair_kernel": crate::dem::contact::kernel(),
-        "stability_limit": c.solver.stability_limit,
-        "stability_inertia_raised": w.stability.raised,
-        "stability_largest_factor": w.stability.largest_factor,
-        "stability_largest_index": w.stability.largest_index,
-    });
-    serde_json::json!({
-        "version": env!("CARGO_PKG_VERSION"),
-        "seed": c.solver.seed,
-        "threads": threads,
-        "completed": error.is_none(),
-        "error": error.map(|e| format!("{e:#}")),
-        "n_particles_initial": t.n_particles_initial,
-        "n_particles_final": w.particles.len(),
-        "initial_void_ratio": recs.first().map(|r| r.state.void_ratio),
-        "final_void_ratio": recs.last().map(|r| r.state.void_ratio),
-        "target_initial_void_ratio": c.sample.initial_void_ratio,
-        "max_stress_pa": recs.iter().map(|r| r.state.sigma_top_pa).fold(0.0, f64::max),
-        "n_records": recs.len(),
-        "steps": w.step,
-        "steps_loading": run_steps,
-        "steps_preparation": t.preparation.steps,
-        "wall_seconds": wall,
-        "particle_steps": w.particle_steps,
-        "particle_steps_per_second": w.particle_steps as f64 / wall.max(1e-9),
-        "cell_diameter_m": 2.0 * t.cell.radius_m,
-        "initial_height_m": t.initial_height,
-        "d50_initial_m": t.d50,
-        "preparation": t.preparation,
-        "solver": solver,
-        "stage_seconds": {
-            "integrate": tm.integrate.as_secs_f64(),
-            "neighbours": tm.neighbours.as_secs_f64(),
-            "pair_forces": tm.pair_forces.as_secs_f64(),
-            "walls_gather": tm.walls_gather.as_secs_f64(),
-            "crushing": t.timers.crushing.as_secs_f64(),
-            "output": t.timers.output.as_secs_f64(),
-        },
-        "energy_final": recs.last().map(|r| r.energy),
-        "crushing": {
-            "criterion": c.crushing.criterion,
-            "tensile_measure": c.crushing.tensile_measure,
-            "pattern": c.crushing.pattern,
-            "checks": t.crusher.checks,
-        },
-        "n_crush_events": t.crusher.events.len(),
-        "n_original_grains_crushed": t.crusher.events.iter().filter(|e| e.generation == 0).count(),
-        "mass_initial_kg": t.mass_initial_kg,
-        "mass_final_kg": w.particles.total_mass(),
-        "mass_lost_kg": t.crusher.mass_lost_kg,
-        "d50_final_m": crate::analysis::grading::d50_of_spheres(&w.particles.radius.iter().map(|r| 2.0 * r).collect::<Vec<_>>()),
-        "max_replacement_energy_j": t.crusher.max_check_energy_j,
-        "total_replacement_energy_j": w.energy.replacement_j,
-        "time_step_final_s": w.solver.dt,
-    })
 }
 
 /// `grainbreak check`.

@@ -2,8 +2,151 @@
 //! they are, as pure geometry relative to the parent's centre. All patterns lie inside the
 //! parent's envelope.
 
+use crate::dem::walls::WallShape;
 use crate::math::DVec3;
 use std::f64::consts::PI;
+
+/// Where the fragments of a crushed grain are placed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Placement {
+    /// Inside the parent's envelope, as the pattern lays them out (McDowell & de Bono 2013):
+    /// the release then opens all of their birth overlap by pushing the neighbours.
+    Envelope,
+    /// Spread out from the parent's centre into the room around it, turned towards where
+    /// there is most (each fragment overlaps no body more than its parent did), as far as
+    /// the siblings just touch; what overlap remains is released.
+    #[default]
+    Voids,
+}
+
+/// A body a fragment may not press into further than its parent did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Obstacle {
+    /// The body.
+    pub shape: ObstacleShape,
+    /// How far a fragment may overlap it, m: the parent's overlap with it (0 if apart).
+    pub allowed_overlap: f64,
+}
+
+/// The shape of an [`Obstacle`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ObstacleShape {
+    /// A sphere, centre and radius (m).
+    Sphere(DVec3, f64),
+    /// A wall.
+    Wall(WallShape),
+}
+
+/// Directions tried by [`spread_into_voids`]: a Fibonacci lattice of the sphere.
+const SPREAD_DIRECTIONS: usize = 48;
+
+/// The fragments `frags` of a parent centred at `x` (m), spread from the centre by the
+/// largest factor `λ ≥ 1` (on their offsets; the centre of mass stays) that no direction of
+/// the pattern's first axis among the pattern's own and [`SPREAD_DIRECTIONS`] others makes
+/// any fragment cross an obstacle on the way, up to the factor at which the siblings just
+/// touch. Ties keep the pattern's own orientation. Fragments that do not overlap (or a
+/// pattern with no axis) come back as they are.
+pub fn spread_into_voids(frags: &[Fragment], x: DVec3, obstacles: &[Obstacle]) -> Vec<Fragment> {
+    let Some(axis) = frags.first().map(|f| f.offset.normalize_or_zero()) else {
+        return Vec::new();
+    };
+    let mut touch = f64::INFINITY;
+    for (a, fa) in frags.iter().enumerate() {
+        for fb in &frags[a + 1..] {
+            let gap = (fa.offset - fb.offset).length();
+            if gap > 0.0 {
+                touch = touch.min((fa.radius + fb.radius) / gap);
+            }
+        }
+    }
+    if axis == DVec3::ZERO || !(touch > 1.0) {
+        return frags.to_vec();
+    }
+    let golden = PI * (3.0 - 5f64.sqrt());
+    let turns = std::iter::once(glam::DQuat::IDENTITY).chain((0..SPREAD_DIRECTIONS).map(|k| {
+        let z = 1.0 - (2.0 * k as f64 + 1.0) / SPREAD_DIRECTIONS as f64;
+        let s = (1.0 - z * z).sqrt();
+        let phi = golden * k as f64;
+        glam::DQuat::from_rotation_arc(axis, DVec3::new(s * phi.cos(), s * phi.sin(), z))
+    }));
+    let mut best = (1.0, glam::DQuat::IDENTITY);
+    for turn in turns {
+        let lambda = frags
+            .iter()
+            .flat_map(|f| {
+                obstacles
+                    .iter()
+                    .map(move |o| first_crossing(x, turn * f.offset, f.radius, o))
+            })
+            .fold(touch, f64::min);
+        if lambda > best.0 * (1.0 + 1e-9) {
+            best = (lambda, turn);
+        }
+    }
+    let (lambda, turn) = best;
+    frags
+        .iter()
+        .map(|f| Fragment {
+            offset: turn * f.offset * lambda,
+            radius: f.radius,
+        })
+        .collect()
+}
+
+/// The first factor `λ ≥ 1` at which a fragment of radius `rf` at `x + λ b` overlaps obstacle
+/// `o` by more than it may (infinite if never; 1 if it already does).
+fn first_crossing(x: DVec3, b: DVec3, rf: f64, o: &Obstacle) -> f64 {
+    // The first root past 1 of `|a + λ b|² − D²`, entering (`sign` +1: must stay outside
+    // radius `D`) or leaving (−1: must stay inside).
+    let quadratic = |a: DVec3, b: DVec3, d: f64, sign: f64| -> f64 {
+        let (bb, ab, aa) = (b.dot(b), a.dot(b), a.dot(a) - d * d);
+        if bb == 0.0 {
+            return f64::INFINITY;
+        }
+        let disc = ab * ab - bb * aa;
+        if sign > 0.0 {
+            if aa < 0.0 || disc <= 0.0 {
+                return if aa < 0.0 { 1.0 } else { f64::INFINITY };
+            }
+            let (lo, hi) = ((-ab - disc.sqrt()) / bb, (-ab + disc.sqrt()) / bb);
+            if hi <= 1.0 {
+                f64::INFINITY
+            } else {
+                lo.max(1.0)
+            }
+        } else {
+            if aa > 0.0 {
+                return 1.0;
+            }
+            ((-ab + disc.max(0.0).sqrt()) / bb).max(1.0)
+        }
+    };
+    let allow = o.allowed_overlap.max(0.0);
+    match o.shape {
+        ObstacleShape::Sphere(c, r) => quadratic(x - c, b, rf + r - allow, 1.0),
+        ObstacleShape::Wall(WallShape::Plane { point, normal }) => {
+            let (d0, rate) = ((x - point).dot(normal), b.dot(normal));
+            let need = rf - allow;
+            if d0 + rate < need {
+                1.0
+            } else if rate >= 0.0 {
+                f64::INFINITY
+            } else {
+                (need - d0) / rate
+            }
+        }
+        ObstacleShape::Wall(WallShape::CylinderInside {
+            center_x,
+            center_y,
+            radius,
+        }) => {
+            let flat = |v: DVec3| DVec3::new(v.x, v.y, 0.0);
+            let a = flat(x) - DVec3::new(center_x, center_y, 0.0);
+            quadratic(a, flat(b), radius - rf + allow, -1.0)
+        }
+    }
+}
 
 /// How a crushed sphere is replaced.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -45,6 +188,25 @@ impl FragmentPattern {
             FragmentPattern::TwoSpheres | FragmentPattern::FourSpheres => 1.0,
             FragmentPattern::Apollonian => 2.0 / 8.0 + 6.0 / 27.0,
         }
+    }
+
+    /// Fraction of the parent's volume that the fragments' overlaps hide at birth,
+    /// `(Σ V_fragment − V(∪ fragments)) / V_parent`: what their release must open (0.31 for
+    /// `two-spheres`, 0.35 for `four-spheres`, 0 for the touching `apollonian` spheres).
+    pub fn birth_overlap_fraction(&self) -> f64 {
+        use crate::analysis::union::{CellRegion, sphere_volume, union_volume};
+        static CACHE: std::sync::OnceLock<[f64; 3]> = std::sync::OnceLock::new();
+        let all = CACHE.get_or_init(|| {
+            [Self::TwoSpheres, Self::FourSpheres, Self::Apollonian].map(|pattern| {
+                let axes = [DVec3::X, DVec3::Y, DVec3::Z];
+                let f = pattern.fragments(1.0, axes, 0.0);
+                let pos: Vec<DVec3> = f.iter().map(|f| f.offset).collect();
+                let radius: Vec<f64> = f.iter().map(|f| f.radius).collect();
+                let v = union_volume(&pos, &radius, &vec![0; f.len()], &CellRegion::unbounded());
+                v.hidden_m3() / sphere_volume(1.0)
+            })
+        });
+        all[*self as usize]
     }
 
     /// Diameter ratio of the largest fragment to the parent.
@@ -158,6 +320,111 @@ mod tests {
                 (f.iter().map(|q| q.radius).fold(0.0, f64::max) / r - p.size_ratio()).abs() < 1e-12
             );
         }
+    }
+
+    /// The least clearance of `frags` (about `x`) from the obstacles, beyond what each may keep.
+    fn clearance(frags: &[Fragment], x: DVec3, obstacles: &[Obstacle]) -> f64 {
+        frags
+            .iter()
+            .flat_map(|f| {
+                obstacles.iter().map(move |o| {
+                    let c = x + f.offset;
+                    let gap = match o.shape {
+                        ObstacleShape::Sphere(q, r) => (c - q).length() - f.radius - r,
+                        ObstacleShape::Wall(WallShape::Plane { point, normal }) => {
+                            (c - point).dot(normal) - f.radius
+                        }
+                        ObstacleShape::Wall(WallShape::CylinderInside { radius, .. }) => {
+                            radius - (c.x * c.x + c.y * c.y).sqrt() - f.radius
+                        }
+                    };
+                    gap + o.allowed_overlap
+                })
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    #[test]
+    fn fragments_spread_into_the_room_around_the_parent() {
+        let r = 1.0;
+        let x = DVec3::new(0.0, 0.0, 3.0);
+        let halves = FragmentPattern::TwoSpheres.fragments(r, [DVec3::Z, DVec3::Y, DVec3::X], 0.0);
+        // Nothing around: spread until the halves just touch, along their own axis.
+        let free = spread_into_voids(&halves, x, &[]);
+        let gap = (free[0].offset - free[1].offset).length();
+        assert!((gap - 2.0 * free[0].radius).abs() < 1e-12);
+        assert!(free[0].offset.normalize().dot(DVec3::X).abs() > 1.0 - 1e-12);
+        // Neighbours touching the parent along ±x (its own axis), the bottom platen below,
+        // the ring around, room only in y: the halves turn towards y, touch nothing more than
+        // the parent did, and the centre of mass stays.
+        let mut obstacles = vec![
+            Obstacle {
+                shape: ObstacleShape::Sphere(x + DVec3::new(1.95, 0.0, 0.0), 1.0),
+                allowed_overlap: 0.05,
+            },
+            Obstacle {
+                shape: ObstacleShape::Sphere(x - DVec3::new(2.0, 0.0, 0.0), 1.0),
+                allowed_overlap: 0.0,
+            },
+            Obstacle {
+                shape: ObstacleShape::Wall(WallShape::Plane {
+                    point: DVec3::new(0.0, 0.0, 2.0),
+                    normal: DVec3::Z,
+                }),
+                allowed_overlap: 0.0,
+            },
+        ];
+        for z in [-1.0, 1.0] {
+            obstacles.push(Obstacle {
+                shape: ObstacleShape::Sphere(x + DVec3::new(0.0, 0.0, 2.0 * z), 1.0),
+                allowed_overlap: 0.0,
+            });
+        }
+        obstacles.push(Obstacle {
+            shape: ObstacleShape::Wall(WallShape::CylinderInside {
+                center_x: 0.0,
+                center_y: 0.0,
+                radius: 10.0,
+            }),
+            allowed_overlap: 0.0,
+        });
+        let spread = spread_into_voids(&halves, x, &obstacles);
+        assert!(clearance(&spread, x, &obstacles) >= -1e-12);
+        assert!(clearance(&halves, x, &obstacles) >= -1e-12);
+        let com: DVec3 = spread.iter().map(|f| f.offset).sum();
+        assert!(com.length() < 1e-12);
+        let gap = (spread[0].offset - spread[1].offset).length();
+        assert!(
+            gap > (halves[0].offset - halves[1].offset).length() * 2.0,
+            "{gap}"
+        );
+        assert!(spread[0].offset.normalize().dot(DVec3::Y).abs() > 0.9);
+        // Boxed in on every side: they stay in the envelope.
+        let boxed: Vec<Obstacle> = [DVec3::X, DVec3::Y, DVec3::Z]
+            .iter()
+            .flat_map(|&d| [d, -d])
+            .map(|d| Obstacle {
+                shape: ObstacleShape::Sphere(x + d * 1.5, 0.5),
+                allowed_overlap: 0.0,
+            })
+            .chain((0..40).map(|k| {
+                let t = k as f64 * 0.7;
+                let d = DVec3::new(
+                    t.cos() * (1.3 * t).sin(),
+                    t.sin() * (1.3 * t).sin(),
+                    (1.3 * t).cos(),
+                );
+                Obstacle {
+                    shape: ObstacleShape::Sphere(x + d * 1.5, 0.5),
+                    allowed_overlap: 0.0,
+                }
+            }))
+            .collect();
+        let kept = spread_into_voids(&halves, x, &boxed);
+        assert!(clearance(&kept, x, &boxed) >= -1e-12);
+        // Touching patterns are left alone.
+        let apo = FragmentPattern::Apollonian.fragments(r, dirs(), 0.3);
+        assert_eq!(spread_into_voids(&apo, x, &[]), apo);
     }
 
     #[test]

@@ -13,9 +13,9 @@ use crate::dem::contact::law::ContactHistory;
 use crate::dem::contact::pair_geometry;
 use crate::dem::materials::{ContactModel, Material};
 use crate::dem::{ParticleSet, World};
-use crate::math::stream;
+use crate::math::{DVec3, stream};
 use criterion::{CheckOutcome, CheckedGrain, Criterion, decide};
-use fragments::FragmentPattern;
+use fragments::{FragmentPattern, Obstacle, ObstacleShape, Placement, spread_into_voids};
 use rand::RngExt;
 use std::collections::{BTreeMap, HashMap};
 use strength::WeibullStrength;
@@ -62,6 +62,8 @@ pub struct CrushingParameters {
     pub measure: TensileMeasure,
     /// Fragment pattern.
     pub pattern: FragmentPattern,
+    /// Where the fragments go.
+    pub placement: Placement,
     /// Strength.
     pub strength: WeibullStrength,
     /// Most grains replaced per check; the rest waits for the next check.
@@ -69,11 +71,10 @@ pub struct CrushingParameters {
     /// The cap grows with the sample: at least this fraction of the particles may be
     /// replaced per check (0 = the fixed `max_per_check` alone).
     pub max_fraction_per_check: f64,
-    /// Steps over which a fragment's reference overlap falls to zero.
-    pub sibling_decay_steps: usize,
-    /// Largest force a decaying fragment contact may build, as a fraction of the assembly's
-    /// current mean normal contact force.
-    pub sibling_force_cap: f64,
+    /// Pace of the release of newborn fragments' overlaps, as the inertial number of their
+    /// separation `I_sep = v_rel √(ρ_inertial/σ_v)`: each reference overlap falls by
+    /// `I_sep √(σ_v/ρ_inertial) Δt` per step (dimensionless).
+    pub release_inertial_number: f64,
     /// Diameter-index bins.
     pub bins: DiameterBins,
     /// Fewest grains for a bin's own `p(f)`.
@@ -149,6 +150,30 @@ pub struct CrushEvent {
     pub kinetic_change_j: f64,
     /// Mass that left the DEM as fines, kg.
     pub mass_lost_kg: f64,
+    /// Volume the fragments' overlaps hid at birth (`Σ V_fragment − V(∪ fragments)`), which
+    /// their release must open, m³.
+    pub release_volume_m3: f64,
+    /// The grain touched, or was, a fragment whose release was unfinished.
+    pub near_release: bool,
+}
+
+/// What the releases of fragment overlaps did since the last recorded state (SCIENCE.md §5).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ReleaseLedger {
+    /// Crushing events.
+    pub events: usize,
+    /// Events whose grain touched (or was) a fragment still in its release: cascades the
+    /// push itself may cause.
+    pub events_near_release: usize,
+    /// Volume the events' fragments hid at birth, m³.
+    pub volume_m3: f64,
+    /// `Σ σ_v ΔV` of the events: the work of opening that volume against the vertical stress, J.
+    pub sigma_dv_j: f64,
+    /// Fastest particle in an unfinished release at a check, m/s.
+    pub peak_speed_m_s: f64,
+    /// Largest separation inertial number `v_rel √(ρ_inertial/σ_v)` of an unfinished release
+    /// at a check.
+    pub max_inertial_number: f64,
 }
 
 /// Per-bin sums since the last recorded state.
@@ -182,6 +207,8 @@ pub struct Crusher {
     pub max_check_energy_j: f64,
     /// Sums since the last recorded state.
     pub tally: Vec<BinTally>,
+    /// The releases since the last recorded state.
+    pub release: ReleaseLedger,
     /// Bin of every grain with contacts at the last recorded state.
     previous_bins: BTreeMap<u64, usize>,
     /// Events at the last recorded state.
@@ -245,6 +272,7 @@ impl Crusher {
             mass_lost_kg: 0.0,
             max_check_energy_j: 0.0,
             tally: vec![BinTally::default(); n_bins],
+            release: ReleaseLedger::default(),
             previous_bins: BTreeMap::new(),
             events_at_record: 0,
             params,
@@ -305,11 +333,15 @@ impl Crusher {
         let states = particle_stress_states(w);
         let cls = self.classify(&w.particles, &states, sigma_v);
         let p = &w.particles;
+        // A fragment still being separated from its siblings has no stress of its own yet:
+        // its release contacts are left out of it, so what remains is the push of the release
+        // on its neighbours, unbalanced. It is not eligible (nor in `p(f)`) until it ends.
+        let in_release = w.contacts.particles_in_release(p.len());
         let mut idx = Vec::new();
         let mut grains = Vec::new();
         for k in 0..p.len() {
             let d = 2.0 * p.radius[k];
-            if states[k].contacts == 0 || !self.params.strength.breakable(d) {
+            if states[k].contacts == 0 || in_release[k] || !self.params.strength.breakable(d) {
                 continue;
             }
             let m = self.memory.get(&p.id[k]).copied().unwrap_or_default();
@@ -393,17 +425,17 @@ impl Crusher {
         d50: f64,
     ) -> usize {
         let prm = self.params.clone();
-        let now = w.step;
         let p = &w.particles;
+        let in_release = w.contacts.particles_in_release(p.len());
         let mut keep = vec![true; p.len()];
         let mut added = ParticleSet {
             next_id: p.next_id,
             ..Default::default()
         };
-        let mut seeds = Vec::new();
         let mut events = Vec::new();
-        // Where each parent's fragments start in `added`.
-        let mut ranges: HashMap<usize, usize> = HashMap::new();
+        // Each parent's fragments, as a range of `added`.
+        let mut broods: HashMap<usize, std::ops::Range<usize>> = HashMap::new();
+        let near = (prm.placement == Placement::Voids).then(|| Neighbourhood::new(p));
         for &(k, g) in parents {
             keep[k] = false;
             let (x, r, v, om) = (p.pos[k], p.radius[k], p.vel[k], p.omega[k]);
@@ -411,12 +443,14 @@ impl Crusher {
             let angle = 2.0
                 * std::f64::consts::PI
                 * stream(prm.seed, p.id[k], ANGLE_PURPOSE).random::<f64>();
-            let frags = prm.pattern.fragments(r, dirs, angle);
-            let cap = prm.sibling_force_cap > 0.0;
             let first = added.len();
-            ranges.insert(k, first);
             let mut ids = Vec::new();
-            for f in &frags {
+            let mut frags = prm.pattern.fragments(r, dirs, angle);
+            if let Some(near) = &near {
+                let obstacles = near.obstacles(w, k, &keep, &added);
+                frags = spread_into_voids(&frags, x, &obstacles);
+            }
+            for f in frags {
                 let id = added.push(x + f.offset, f.radius, prm.density);
                 let a = added.len() - 1;
                 added.vel[a] = v + om.cross(f.offset);
@@ -424,52 +458,18 @@ impl Crusher {
                 added.generation[a] = p.generation[k] + 1;
                 ids.push(id);
             }
-            // Siblings are born overlapping: their contacts start at zero force.
-            for a in first..added.len() {
-                for b in a + 1..added.len() {
-                    let ov =
-                        added.radius[a] + added.radius[b] - (added.pos[a] - added.pos[b]).length();
-                    if ov > 0.0 {
-                        seeds.push((
-                            (added.id[a], added.id[b]),
-                            decaying(ov, prm.sibling_decay_steps, cap),
-                        ));
-                    }
-                }
-            }
-            // ... and so are their contacts with neighbours the parent itself was still being
-            // separated from (its siblings, or fragments of a neighbour): the fragments take the
-            // parent's place in that decay. Every other neighbour overlaps a fragment no more
-            // than it overlapped the parent, so those contacts start plain.
-            for (pair, _) in w.contacts.pairs_of(k) {
-                if w.contacts.reference_overlap(pair) <= 0.0 {
-                    continue;
-                }
-                let other = if w.contacts.i[pair] as usize == k {
-                    w.contacts.j[pair]
-                } else {
-                    w.contacts.i[pair]
-                } as usize;
-                for a in first..added.len() {
-                    let ov =
-                        added.radius[a] + p.radius[other] - (added.pos[a] - p.pos[other]).length();
-                    if ov > 0.0 {
-                        let (ia, ib) = (added.id[a], p.id[other]);
-                        seeds.push((
-                            (ia.min(ib), ia.max(ib)),
-                            decaying(ov, prm.sibling_decay_steps, cap),
-                        ));
-                    }
-                }
-            }
-            let mi = p.inertial_mass[k];
-            let ke_parent =
-                0.5 * mi * v.length_squared() + 0.5 * p.inertia[k] * om.length_squared();
-            let mass_lost = p.mass[k] * (1.0 - prm.pattern.placed_volume_fraction());
+            broods.insert(k, first..added.len());
+            let ke_parent = 0.5 * p.inertial_mass[k] * v.length_squared()
+                + 0.5 * p.inertia[k] * om.length_squared();
             let grain = &grains[g];
+            let near_release = in_release[k]
+                || w.contacts.pairs_of(k).any(|(pair, _)| {
+                    in_release[w.contacts.i[pair] as usize]
+                        || in_release[w.contacts.j[pair] as usize]
+                });
             events.push(CrushEvent {
                 stage,
-                step: now,
+                step: w.step,
                 sigma_v_pa: sigma_v,
                 parent_id: p.id[k],
                 generation: p.generation[k],
@@ -488,44 +488,20 @@ impl Crusher {
                 pattern: prm.pattern,
                 parent_elastic_j: particle_elastic_energy(w, k),
                 kinetic_change_j: -ke_parent,
-                mass_lost_kg: mass_lost,
+                mass_lost_kg: p.mass[k] * (1.0 - prm.pattern.placed_volume_fraction()),
+                release_volume_m3: birth_overlap(&added, first..added.len()),
+                near_release,
             });
         }
-        // Two parents crushing together that were still being separated: their fragments too.
-        let end_of = |k: usize| -> usize {
-            ranges
-                .values()
-                .filter(|&&s| s > ranges[&k])
-                .min()
-                .copied()
-                .unwrap_or(added.len())
-        };
-        for &(k, _) in parents {
-            for (pair, _) in w.contacts.pairs_of(k) {
-                let (a0, b0) = (w.contacts.i[pair] as usize, w.contacts.j[pair] as usize);
-                let other = if a0 == k { b0 } else { a0 };
-                if other <= k
-                    || w.contacts.reference_overlap(pair) <= 0.0
-                    || !ranges.contains_key(&other)
-                {
-                    continue;
-                }
-                for a in ranges[&k]..end_of(k) {
-                    for b in ranges[&other]..end_of(other) {
-                        let ov = added.radius[a] + added.radius[b]
-                            - (added.pos[a] - added.pos[b]).length();
-                        if ov > 0.0 {
-                            let (ia, ib) = (added.id[a], added.id[b]);
-                            seeds.push((
-                                (ia.min(ib), ia.max(ib)),
-                                decaying(ov, prm.sibling_decay_steps, prm.sibling_force_cap > 0.0),
-                            ));
-                        }
-                    }
-                }
-            }
-        }
         added.apply_density_scaling(prm.scaling.0, 0.5 * prm.scaling.1, prm.density);
+        let seeds = release_seeds(
+            w,
+            parents,
+            &broods,
+            &added,
+            sigma_v,
+            prm.release_inertial_number,
+        );
         // Fragments' kinetic energy (inertial masses) completes each event's change.
         let mut a = 0;
         for e in &mut events {
@@ -538,21 +514,18 @@ impl Crusher {
         for a in 0..added.len() {
             self.remember_newborn(added.id[a], 2.0 * added.radius[a]);
         }
-        for &(k, _) in parents {
+        for &(k, g) in parents {
             self.memory.remove(&w.particles.id[k]);
+            self.tally[grains[g].bin].crushed += 1;
         }
-        let n = parents.len();
         for e in &events {
             self.mass_lost_kg += e.mass_lost_kg;
-            let bin = grains[parents
-                .iter()
-                .find(|q| w.particles.id[q.0] == e.parent_id)
-                .map_or(0, |q| q.1)]
-            .bin;
-            self.tally[bin].crushed += 1;
+            self.release.events += 1;
+            self.release.events_near_release += e.near_release as usize;
+            self.release.volume_m3 += e.release_volume_m3;
+            self.release.sigma_dv_j += e.sigma_v_pa * e.release_volume_m3;
         }
         self.events.extend(events);
-        w.reference_force_fraction = prm.sibling_force_cap;
         w.contacts.seeded.extend(seeds);
         w.replace_particles(&keep, &added);
         // The time step follows the smallest (inertial) fragment.
@@ -561,7 +534,57 @@ impl Crusher {
         if dt < w.solver.dt {
             w.solver.dt = dt;
         }
-        n
+        parents.len()
+    }
+
+    /// At an equilibrium check under the vertical stress `sigma_v` (Pa): sets the pace of
+    /// every unfinished release to the present stress (`δ_ref` falls by
+    /// `I_sep √(σ_v/ρ) Δt` per step, `ρ` the larger inertial density of the pair), notes the
+    /// releases' speeds, and returns the ids of their grains in particle order (empty when
+    /// every release has ended).
+    pub fn pace_releases(&mut self, w: &mut World, sigma_v: f64) -> Vec<u64> {
+        let p = &w.particles;
+        let speed = release_speed(self.params.release_inertial_number, sigma_v);
+        let mut grains = Vec::new();
+        let mut paces = Vec::new();
+        for pair in w.contacts.releasing() {
+            let (a, b) = (w.contacts.i[pair] as usize, w.contacts.j[pair] as usize);
+            let n = (p.pos[a] - p.pos[b]).normalize_or_zero();
+            let v_rel = (p.vel[a] - p.vel[b]).dot(n).abs();
+            let rho = inertial_density(p, a).max(inertial_density(p, b));
+            let l = &mut self.release;
+            l.peak_speed_m_s = l
+                .peak_speed_m_s
+                .max(p.vel[a].length())
+                .max(p.vel[b].length());
+            if sigma_v > 0.0 {
+                l.max_inertial_number = l.max_inertial_number.max(v_rel * (rho / sigma_v).sqrt());
+                paces.push((pair, speed(rho) * w.solver.dt));
+            }
+            grains.extend([a, b]);
+        }
+        w.contacts.set_release_steps(&paces);
+        grains.sort_unstable();
+        grains.dedup();
+        grains.into_iter().map(|k| w.particles.id[k]).collect()
+    }
+
+    /// The releases since the last call (the last recorded state); starts the next period.
+    pub fn take_release_ledger(&mut self) -> ReleaseLedger {
+        std::mem::take(&mut self.release)
+    }
+
+    /// The family of every particle: its parent's id for a fragment, `u64::MAX` for an
+    /// original grain (fragments of one parent are siblings).
+    pub fn families(&self, p: &ParticleSet) -> Vec<u64> {
+        let parent: HashMap<u64, u64> = self
+            .events
+            .iter()
+            .flat_map(|e| e.fragment_ids.iter().map(move |&f| (f, e.parent_id)))
+            .collect();
+        p.id.iter()
+            .map(|id| parent.get(id).copied().unwrap_or(u64::MAX))
+            .collect()
     }
 
     /// Statistics per diameter-index bin at a recorded state under `sigma_v` (Pa); starts the
@@ -650,15 +673,164 @@ impl Crusher {
     }
 }
 
-/// History of a contact born overlapping by `overlap` (m): zero force at birth, the overlap
-/// released over `steps`; with `cap`, never pushing harder than the world's reference cap.
-fn decaying(overlap: f64, steps: usize, cap: bool) -> ContactHistory {
-    ContactHistory {
-        delta_ref: overlap,
-        delta_ref_step: overlap / steps.max(1) as f64,
-        capped: cap,
-        ..Default::default()
+/// The particles of an assembly by cells, for the bodies around a crushed grain.
+struct Neighbourhood {
+    size: f64,
+    cells: HashMap<[i64; 3], Vec<usize>>,
+}
+
+impl Neighbourhood {
+    /// Cells of `2.6 r_max`: a fragment spread to the point where its sibling just touches it
+    /// reaches `1.59 r` from its parent's centre, so every body it may meet is within a cell.
+    fn new(p: &ParticleSet) -> Self {
+        let size = 2.6 * p.radius_range().1.max(f64::MIN_POSITIVE);
+        let mut cells: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
+        for (k, &x) in p.pos.iter().enumerate() {
+            cells
+                .entry(crate::math::grid_cell(x, size))
+                .or_default()
+                .push(k);
+        }
+        Neighbourhood { size, cells }
     }
+
+    /// What the fragments of parent `k` may not press into further than it did: the
+    /// particles around it that stay (`keep`), the fragments placed so far in this check
+    /// (`added`), and the walls.
+    fn obstacles(&self, w: &World, k: usize, keep: &[bool], added: &ParticleSet) -> Vec<Obstacle> {
+        let p = &w.particles;
+        let (x, r) = (p.pos[k], p.radius[k]);
+        let sphere = |c: DVec3, rc: f64| Obstacle {
+            shape: ObstacleShape::Sphere(c, rc),
+            allowed_overlap: (r + rc - (x - c).length()).max(0.0),
+        };
+        let c = crate::math::grid_cell(x, self.size);
+        let mut out = Vec::new();
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    let Some(list) = self.cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) else {
+                        continue;
+                    };
+                    for &q in list {
+                        if keep[q] && q != k && (p.pos[q] - x).length() < 2.6 * r + p.radius[q] {
+                            out.push(sphere(p.pos[q], p.radius[q]));
+                        }
+                    }
+                }
+            }
+        }
+        for a in 0..added.len() {
+            if (added.pos[a] - x).length() < 2.6 * r + added.radius[a] {
+                out.push(sphere(added.pos[a], added.radius[a]));
+            }
+        }
+        for wall in &w.walls {
+            let (_, dist) = wall.normal_and_distance(x);
+            out.push(Obstacle {
+                shape: ObstacleShape::Wall(wall.shape),
+                allowed_overlap: (r - dist).max(0.0),
+            });
+        }
+        out
+    }
+}
+
+/// The release's speed (m/s) for a pair of inertial density `rho` (kg/m³): the separation at
+/// inertial number `i_sep` under `sigma_v` (Pa), `I_sep √(σ_v/ρ)`.
+fn release_speed(i_sep: f64, sigma_v: f64) -> impl Fn(f64) -> f64 {
+    move |rho| i_sep * (sigma_v.max(0.0) / rho).sqrt()
+}
+
+/// The volume the overlaps of fragments `brood` of `p` hide, `Σ V − V(∪)`, m³: what their
+/// release must open.
+fn birth_overlap(p: &ParticleSet, brood: std::ops::Range<usize>) -> f64 {
+    use crate::analysis::union::{CellRegion, union_volume};
+    let family = vec![0; brood.len()];
+    let (pos, radius) = (&p.pos[brood.clone()], &p.radius[brood]);
+    union_volume(pos, radius, &family, &CellRegion::unbounded()).hidden_m3()
+}
+
+/// Inertial density of particle `k` (inertial mass over volume), kg/m³.
+fn inertial_density(p: &ParticleSet, k: usize) -> f64 {
+    p.inertial_mass[k] / crate::dem::particles::sphere_volume(p.radius[k])
+}
+
+/// The reference overlaps of the newborn fragments (SCIENCE.md §5): every overlap of a
+/// fragment with its siblings, and with the bodies its parent was still being separated from
+/// (a surviving neighbour, or the fragments of a neighbour that crushed with it), starts at
+/// zero force. Every other neighbour overlaps a fragment no more than it overlapped the
+/// parent, so those contacts start plain. Each release falls at the pace
+/// `I_sep √(σ_v/ρ) Δt` per step, `ρ` the larger inertial density of the pair.
+fn release_seeds(
+    w: &World,
+    parents: &[(usize, usize)],
+    broods: &HashMap<usize, std::ops::Range<usize>>,
+    added: &ParticleSet,
+    sigma_v: f64,
+    release_inertial_number: f64,
+) -> Vec<((u64, u64), ContactHistory)> {
+    let p = &w.particles;
+    let speed = release_speed(release_inertial_number, sigma_v);
+    let fragment = |a: usize| {
+        (
+            added.id[a],
+            added.pos[a],
+            added.radius[a],
+            inertial_density(added, a),
+        )
+    };
+    let mut seeds = Vec::new();
+    let mut seed = |x: (u64, DVec3, f64, f64), y: (u64, DVec3, f64, f64)| {
+        let overlap = x.2 + y.2 - (x.1 - y.1).length();
+        if overlap > 0.0 {
+            let step = speed(x.3.max(y.3)) * w.solver.dt;
+            let history = ContactHistory {
+                delta_ref: overlap,
+                delta_ref_step: step,
+                ..Default::default()
+            };
+            seeds.push(((x.0.min(y.0), x.0.max(y.0)), history));
+        }
+    };
+    for &(k, _) in parents {
+        let brood = broods[&k].clone();
+        for a in brood.clone() {
+            for b in a + 1..brood.end {
+                seed(fragment(a), fragment(b));
+            }
+        }
+        for (pair, _) in w.contacts.pairs_of(k) {
+            if w.contacts.reference_overlap(pair) <= 0.0 {
+                continue;
+            }
+            let (i, j) = (w.contacts.i[pair] as usize, w.contacts.j[pair] as usize);
+            let other = if i == k { j } else { i };
+            match broods.get(&other) {
+                // Two parents in one release, both crushed: their fragments, once.
+                Some(theirs) if other > k => {
+                    for a in brood.clone() {
+                        for b in theirs.clone() {
+                            seed(fragment(a), fragment(b));
+                        }
+                    }
+                }
+                Some(_) => {}
+                None => {
+                    let o = (
+                        p.id[other],
+                        p.pos[other],
+                        p.radius[other],
+                        inertial_density(p, other),
+                    );
+                    for a in brood.clone() {
+                        seed(fragment(a), o);
+                    }
+                }
+            }
+        }
+    }
+    seeds
 }
 
 /// Elastic energy stored in the contacts of particle `k` (pairs and walls), J.

@@ -102,8 +102,10 @@ pub struct EnergyLedger {
     pub viscous_j: f64,
     /// Local (Cundall) damping, J.
     pub local_damping_j: f64,
-    /// Energy added (positive) by particle replacements, J.
+    /// Energy added (positive) by particle replacements at the instant of each, J.
     pub replacement_j: f64,
+    /// Elastic energy released by the fall of fragments' reference overlaps, J.
+    pub release_j: f64,
     /// Work of the tangential stiffness change (the Mindlin spring's non-conservative part), J.
     pub stiffening_j: f64,
 }
@@ -112,7 +114,11 @@ impl EnergyLedger {
     /// External work − (stored + dissipated), J, for stored elastic and kinetic energies (J)
     /// measured from the same origin as the ledger.
     pub fn residual(&self, elastic_j: f64, kinetic_j: f64) -> f64 {
-        self.boundary_work_j + self.gravity_work_j + self.replacement_j + self.stiffening_j
+        self.boundary_work_j
+            + self.gravity_work_j
+            + self.replacement_j
+            + self.release_j
+            + self.stiffening_j
             - (elastic_j + kinetic_j + self.friction_j + self.viscous_j + self.local_damping_j)
     }
 }
@@ -377,9 +383,6 @@ pub struct World {
     pub last: StepReport,
     /// Time spent per stage.
     pub timers: StageTimers,
-    /// Capped decaying reference overlaps never build more than this fraction of the mean
-    /// normal contact force of the previous step (0 = no cap).
-    pub reference_force_fraction: f64,
     list_ids: Vec<ParticleHandle>,
     /// When set, the steps skip the unbalanced force ratio (the roots and the sum of every
     /// particle's net force, a tenth of the gather), and [`StepReport::unbalanced_ratio`] is
@@ -441,7 +444,6 @@ impl World {
             stability: StabilityLedger::default(),
             last: StepReport::default(),
             timers: StageTimers::default(),
-            reference_force_fraction: 0.0,
             skip_unbalance: false,
             look_ahead: false,
             ahead: false,
@@ -588,39 +590,29 @@ impl World {
         let n = self.particles.len();
         let (mut f, mut t) = (vec![DVec3::ZERO; n], vec![DVec3::ZERO; n]);
         let keep = std::mem::replace(&mut self.contacts.sums_only, false);
-        let cap = self.reference_force_cap();
         self.contacts.compute_forces_zeroed(
             &self.particles,
             &self.pair_params,
             0.0,
-            cap,
             &mut f,
             &mut t,
         );
         self.contacts.sums_only = keep;
     }
 
-    /// Decaying fragment contacts may push no harder than a fraction of a typical contact now, N.
-    fn reference_force_cap(&self) -> f64 {
-        let mean_force = self.last.pairs.force_sum_n / self.last.pairs.touching.max(1) as f64;
-        self.reference_force_fraction * mean_force
-    }
-
     fn compute_pair_forces(&mut self, dt: f64) {
-        let cap = self.reference_force_cap();
         // The kick cleared the sums.
         self.last.pairs = self.contacts.compute_forces_zeroed(
             &self.particles,
             &self.pair_params,
             dt,
-            cap,
             &mut self.force,
             &mut self.torque,
         );
         self.energy.friction_j += self.last.pairs.friction_j;
         self.energy.viscous_j += self.last.pairs.viscous_j;
         self.energy.stiffening_j += self.last.pairs.stiffening_j;
-        self.energy.replacement_j += self.last.pairs.reference_j;
+        self.energy.release_j += self.last.pairs.reference_j;
     }
 
     fn gather_forces(&mut self, dt: f64) -> Result<(), DemFault> {

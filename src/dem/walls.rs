@@ -201,7 +201,6 @@ pub fn wall_contact(
         rel_omega: omega,
         r_eff: r,
         m_eff: m,
-        reference_force_cap: 0.0,
     };
     (law.force(&kin, h, dt), branch)
 }

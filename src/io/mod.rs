@@ -10,6 +10,7 @@ pub mod packing;
 pub mod plot;
 pub mod report;
 pub mod run_folder;
+pub mod summary;
 pub mod tables;
 pub mod vtk;
 

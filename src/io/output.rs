@@ -15,10 +15,10 @@ use anyhow::Context;
 use std::path::{Path, PathBuf};
 
 /// Columns of `energy.csv`.
-pub const ENERGY_COLUMNS: &str = "stage,step,boundary_work_j,gravity_work_j,elastic_j,kinetic_j,friction_j,viscous_j,local_damping_j,replacement_j,stiffening_j,residual_j";
+pub const ENERGY_COLUMNS: &str = "stage,step,boundary_work_j,gravity_work_j,elastic_j,kinetic_j,friction_j,viscous_j,local_damping_j,replacement_j,release_j,stiffening_j,residual_j";
 
 /// Columns of `crush_events.csv`.
-pub const EVENT_COLUMNS: &str = "stage,step,sigma_v_pa,parent_id,generation,x_m,y_m,z_m,diameter_m,tensile_stress_pa,strength_pa,hazard,f,i_d,n_fragments,fragment_ids,pattern,parent_elastic_j,kinetic_change_j,mass_lost_kg";
+pub const EVENT_COLUMNS: &str = "stage,step,sigma_v_pa,parent_id,generation,x_m,y_m,z_m,diameter_m,tensile_stress_pa,strength_pa,hazard,f,i_d,n_fragments,fragment_ids,pattern,parent_elastic_j,kinetic_change_j,mass_lost_kg,release_volume_m3,near_release";
 /// Columns of `particle_stats.csv` (the fields of [`StatsRow`]).
 pub const STATS_COLUMNS: &str = "stage,step,sigma_v_pa,i_d_low,i_d_high,count,n_rattlers,coordination_mean,contact_force_mean_n,f_mean,f_p10,f_p50,f_p90,fit,fit_param1,fit_param2,hazard_sum,weight_sum,carried,p_crush";
 /// Columns of `f_histograms.csv` (the fields of [`HistogramRow`]).
@@ -177,7 +177,7 @@ impl RunOutput {
                 let ids: Vec<String> = e.fragment_ids.iter().map(|i| i.to_string()).collect();
                 writeln!(
                     w,
-                    "{},{},{:e},{},{},{:e},{:e},{:e},{:e},{:e},{:e},{},{:.6},{:.6},{},{},{},{:e},{:e},{:e}",
+                    "{},{},{:e},{},{},{:e},{:e},{:e},{:e},{:e},{:e},{},{:.6},{:.6},{},{},{},{:e},{:e},{:e},{:e},{}",
                     e.stage,
                     e.step,
                     e.sigma_v_pa,
@@ -197,7 +197,9 @@ impl RunOutput {
                     e.pattern.name(),
                     e.parent_elastic_j,
                     e.kinetic_change_j,
-                    e.mass_lost_kg
+                    e.mass_lost_kg,
+                    e.release_volume_m3,
+                    e.near_release as u8
                 )?;
             }
             Ok(())
@@ -227,6 +229,10 @@ impl RunOutput {
             sieve_m: self.state.sieves.clone(),
         });
         let s = &rec.state;
+        let v = &rec.volume;
+        // The record itself is the last one already.
+        let previous_release_j =
+            (self.state.records.iter().rev().nth(1)).map_or(0.0, |r| r.energy.release_j);
         self.state.rows.push(CompressionRow {
             stage: rec.stage,
             step: rec.step,
@@ -235,7 +241,14 @@ impl RunOutput {
             sigma_top_pa: s.sigma_top_pa,
             sigma_bottom_pa: s.sigma_bottom_pa,
             sigma_h_pa: s.sigma_h_pa,
-            void_ratio: s.void_ratio,
+            void_ratio: rec.void_ratio(),
+            void_ratio_nominal: v.void_ratio_nominal(),
+            void_ratio_spheres: v.void_ratio_spheres(),
+            hidden_volume_fraction: v.hidden_fraction(),
+            lens_sibling_fraction: v.union.lens_sibling_m3 / v.solid_m3(),
+            lens_ordinary_fraction: v.union.lens_ordinary_m3 / v.solid_m3(),
+            wall_cap_fraction: v.union.outside_m3 / v.solid_m3(),
+            lost_volume_m3: v.lost_m3,
             axial_strain: rec.axial_strain,
             k0: s.k0,
             coordination_number: s.coordination_number,
@@ -245,6 +258,12 @@ impl RunOutput {
             inertial_number: rec.inertial_number,
             height_m: s.height_m,
             crushed_fraction: crushed_fraction(&p.mass, &p.generation, lost_kg),
+            release_volume_m3: rec.release.volume_m3,
+            release_sigma_dv_j: rec.release.sigma_dv_j,
+            release_work_j: rec.energy.release_j - previous_release_j,
+            release_peak_speed_m_s: rec.release.peak_speed_m_s,
+            release_inertial_number: rec.release.max_inertial_number,
+            crushes_near_release: rec.release.events_near_release,
             ..Default::default()
         });
         derive_compression_columns(
@@ -264,7 +283,7 @@ impl RunOutput {
                 let e = &r.energy;
                 writeln!(
                     w,
-                    "{},{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e}",
+                    "{},{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e}",
                     r.stage,
                     r.step,
                     e.boundary_work_j,
@@ -275,6 +294,7 @@ impl RunOutput {
                     e.viscous_j,
                     e.local_damping_j,
                     e.replacement_j,
+                    e.release_j,
                     e.stiffening_j,
                     e.residual_j
                 )?;

@@ -4,7 +4,7 @@
 //! default, which parses to exactly `Config::default()`.
 
 use crate::crushing::criterion::Criterion;
-use crate::crushing::fragments::FragmentPattern;
+use crate::crushing::fragments::{FragmentPattern, Placement};
 use crate::crushing::tensile::TensileMeasure;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -342,6 +342,8 @@ pub struct CrushingConfig {
     pub tensile_measure: TensileMeasure,
     /// `two-spheres`, `four-spheres` or `apollonian`.
     pub pattern: FragmentPattern,
+    /// `voids` (spread into the room around the parent) or `envelope` (inside it).
+    pub placement: Placement,
     /// Weibull modulus `m`.
     pub weibull_modulus: f64,
     /// Characteristic strength at `d_ref_m`, Pa (`F/d²` scale).
@@ -359,11 +361,10 @@ pub struct CrushingConfig {
     /// At least this fraction of the particles may be replaced per check, so that the cap
     /// grows with the sample as it crushes (0 = `max_per_check` alone), in [0, 1].
     pub max_fraction_per_check: f64,
-    /// Steps over which the overlap of newborn fragments is released.
-    pub sibling_decay_steps: usize,
-    /// Largest force the release may build, as a fraction of the assembly's mean contact
-    /// force of the last step (the decay waits while it would push harder).
-    pub sibling_force_cap: f64,
+    /// Pace of the release of newborn fragments' overlaps, as the inertial number of their
+    /// separation, `I_sep = v_rel √(ρ_inertial/σ_v)` (dimensionless): the fragments push their
+    /// neighbours aside at `v_rel = I_sep √(σ_v/ρ_inertial)`.
+    pub release_inertial_number: f64,
     /// Diameter-index bins per factor of two.
     pub bins_per_octave: usize,
     /// Lower edge of the first bin, in `I_d`.
@@ -387,6 +388,7 @@ impl Default for CrushingConfig {
             criterion: Criterion::JointProbability,
             tensile_measure: TensileMeasure::MaxContactForce,
             pattern: FragmentPattern::TwoSpheres,
+            placement: Placement::Voids,
             weibull_modulus: 3.3,
             sigma_ref_pa: 37.5e6,
             d_ref_m: 2e-3,
@@ -395,8 +397,7 @@ impl Default for CrushingConfig {
             check_interval: 2000,
             max_per_check: 50,
             max_fraction_per_check: 0.0,
-            sibling_decay_steps: 20_000,
-            sibling_force_cap: 0.1,
+            release_inertial_number: 1e-3,
             bins_per_octave: 2,
             lowest_diameter_index: 0.0625,
             n_bins: 12,
@@ -543,9 +544,43 @@ pub enum ConfigReadError {
     },
 }
 
+/// Keys that no longer exist, and what replaced them.
+const REMOVED_KEYS: [(&str, &str, &str); 2] = [
+    (
+        "crushing",
+        "sibling_force_cap",
+        "removed: a release no longer waits at a force cap (it hid the fragments' volume); \
+         it always ends, at the pace of crushing.release_inertial_number (docs/crushing.md)",
+    ),
+    (
+        "crushing",
+        "sibling_decay_steps",
+        "removed: the release's pace is crushing.release_inertial_number, the separation's \
+         inertial number (docs/crushing.md)",
+    ),
+];
+
+/// Refuses a config that sets a removed key, naming what replaced it (serde would only call
+/// it unknown).
+fn refuse_removed_keys(text: &str) -> Result<(), ConfigError> {
+    let Ok(table) = text.parse::<toml::Table>() else {
+        return Ok(()); // the typed parse reports the syntax error
+    };
+    for (section, key, why) in REMOVED_KEYS {
+        if let Some(v) = table.get(section).and_then(|s| s.get(key)) {
+            return Err(bad(&format!("{section}.{key}"), v, why));
+        }
+    }
+    Ok(())
+}
+
 impl Config {
     /// Parses TOML text (`origin` names it in errors) and validates it.
     pub fn from_toml(text: &str, origin: &str, base_dir: &Path) -> Result<Config, ConfigReadError> {
+        refuse_removed_keys(text).map_err(|cause| ConfigReadError::Invalid {
+            path: origin.into(),
+            cause,
+        })?;
         let mut c: Config = toml::from_str(text).map_err(|e| ConfigReadError::Parse {
             path: origin.into(),
             message: e.to_string(),
@@ -748,7 +783,6 @@ impl Config {
         for (field, v) in [
             ("crushing.check_interval", k.check_interval),
             ("crushing.max_per_check", k.max_per_check),
-            ("crushing.sibling_decay_steps", k.sibling_decay_steps),
             ("crushing.bins_per_octave", k.bins_per_octave),
             ("crushing.n_bins", k.n_bins),
             ("crushing.min_bin_count", k.min_bin_count),
@@ -774,11 +808,11 @@ impl Config {
                 "0 (no grid) or 1 <= value <= 1000 (default 50)",
             ));
         }
-        if !(k.sibling_force_cap > 0.0 && k.sibling_force_cap <= 1.0) {
+        if !(k.release_inertial_number >= 1e-6 && k.release_inertial_number <= 0.1) {
             return Err(bad(
-                "crushing.sibling_force_cap",
-                k.sibling_force_cap,
-                "a fraction, 0 < value <= 1",
+                "crushing.release_inertial_number",
+                k.release_inertial_number,
+                "1e-6 <= value <= 0.1 (quasi-static at 1e-3 or below)",
             ));
         }
         if !(self.output.checkpoint_minutes >= 0.0 && self.output.checkpoint_minutes.is_finite()) {

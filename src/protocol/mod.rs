@@ -10,13 +10,13 @@ pub mod single_particle;
 
 use crate::analysis::grading::{GradingCurve, d50_of_spheres};
 use crate::crushing::criterion::Criterion;
-use crate::crushing::{BinStatistics, Crusher, CrushingParameters, DiameterBins};
+use crate::crushing::{BinStatistics, Crusher, CrushingParameters, DiameterBins, ReleaseLedger};
 use crate::dem::materials::{ContactModel, Material, PairParameters};
 use crate::dem::{ParticleSet, World};
 use config::{Config, ContactModelName, D50Reference};
 use oedometer::{
-    Cell, Servo, ServoState, StageControl, StageError, StageProgress, StageResume,
-    max_platen_speed, measure, run_stage, top_height,
+    Cell, NoCrushing, Servo, ServoState, StageControl, StageError, StageProgress, StageResume,
+    VolumeState, max_platen_speed, measure, run_stage, top_height,
 };
 use std::time::Instant;
 
@@ -37,8 +37,10 @@ pub struct EnergyRow {
     pub viscous_j: f64,
     /// Local damping dissipation.
     pub local_damping_j: f64,
-    /// Energy added by particle replacements.
+    /// Energy added by particle replacements, at the instant of each.
     pub replacement_j: f64,
+    /// Energy released by the fall of fragments' reference overlaps (their release).
+    pub release_j: f64,
     /// Work of the tangential stiffness change (Mindlin spring, not conservative).
     pub stiffening_j: f64,
     /// Work in − (stored + dissipated).
@@ -66,6 +68,17 @@ pub struct Record {
     pub inertial_number: f64,
     /// Energy budget.
     pub energy: EnergyRow,
+    /// The solid as geometry: the void ratio the record reports.
+    pub volume: VolumeState,
+    /// What the fragments' releases did since the last record.
+    pub release: ReleaseLedger,
+}
+
+impl Record {
+    /// The void ratio of the geometric solid (SCIENCE.md §5).
+    pub fn void_ratio(&self) -> f64 {
+        self.volume.void_ratio()
+    }
 }
 
 /// Receives the progress and the records of a test.
@@ -192,6 +205,29 @@ pub struct ProtocolTimers {
     pub output: std::time::Duration,
 }
 
+/// The crusher as a stage sees it, its time counted as crushing.
+struct TimedCrushing<'a> {
+    crusher: &'a mut Crusher,
+    time: &'a mut std::time::Duration,
+    stage: usize,
+}
+
+impl oedometer::StageCrushing for TimedCrushing<'_> {
+    fn check(&mut self, w: &mut World, sigma_v: f64) -> usize {
+        let t0 = Instant::now();
+        let n = self.crusher.check(w, sigma_v, self.stage);
+        *self.time += t0.elapsed();
+        n
+    }
+
+    fn unfinished_releases(&mut self, w: &mut World, sigma_v: f64) -> Vec<u64> {
+        let t0 = Instant::now();
+        let ids = self.crusher.pace_releases(w, sigma_v);
+        *self.time += t0.elapsed();
+        ids
+    }
+}
+
 /// The crushing parameters of a config; `d50` (m) is the initial mass-median diameter.
 pub fn crushing_parameters(
     c: &Config,
@@ -204,11 +240,11 @@ pub fn crushing_parameters(
         criterion: k.criterion,
         measure: k.tensile_measure,
         pattern: k.pattern,
+        placement: k.placement,
         strength: k.strength(),
         max_per_check: k.max_per_check,
         max_fraction_per_check: k.max_fraction_per_check,
-        sibling_decay_steps: k.sibling_decay_steps,
-        sibling_force_cap: k.sibling_force_cap,
+        release_inertial_number: k.release_inertial_number,
         bins: DiameterBins {
             lowest: k.lowest_diameter_index,
             per_octave: k.bins_per_octave,
@@ -389,7 +425,7 @@ impl OedometerTest {
                     seating,
                     &control_for(top, d50_of_spheres(&diam)),
                     progress,
-                    &mut |_, _, _| 0,
+                    &mut NoCrushing,
                     StageResume::new_stage(&mut |_| false),
                 )?
                 .steps;
@@ -512,15 +548,21 @@ impl OedometerTest {
             viscous_j: e.viscous_j,
             local_damping_j: e.local_damping_j,
             replacement_j: e.replacement_j,
+            release_j: e.release_j,
             stiffening_j: e.stiffening_j,
             residual_j: residual,
         }
     }
 
-    fn make_record(&self, stage: usize, strain_rate: f64) -> Record {
+    /// The record of the present state; takes the releases' ledger since the last one.
+    fn make_record(&mut self, stage: usize, strain_rate: f64) -> Record {
         let state = measure(&self.world, &self.cell, self.solid_volume);
         let sigma = state.sigma_v_pa.max(f64::MIN_POSITIVE);
+        let families = self.crusher.families(&self.world.particles);
+        let lost_m3 = self.crusher.mass_lost_kg / self.config.material.density_kg_m3;
         Record {
+            volume: VolumeState::measure(&self.world, &self.cell, &families, lost_m3),
+            release: self.crusher.take_release_ledger(),
             stage,
             target_pa: self.targets[stage],
             step: self.world.step,
@@ -570,13 +612,10 @@ impl OedometerTest {
                 // Both callbacks reach the observer; run_stage never calls them at once.
                 let shared = std::cell::RefCell::new(&mut *obs);
                 let mut prog = |p: &StageProgress| shared.borrow_mut().progress(p);
-                let crusher = &mut self.crusher;
-                let crush_time = &mut self.timers.crushing;
-                let mut crush = |w: &mut World, sigma_v: f64, _at_equilibrium: bool| {
-                    let t0 = Instant::now();
-                    let n = crusher.check(w, sigma_v, stage);
-                    *crush_time += t0.elapsed();
-                    n
+                let mut crush = TimedCrushing {
+                    crusher: &mut self.crusher,
+                    time: &mut self.timers.crushing,
+                    stage,
                 };
                 let mut pause = |w: &World| shared.borrow_mut().pause(w);
                 run_stage(

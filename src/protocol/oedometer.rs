@@ -2,6 +2,7 @@
 //! platen, loaded in stress-controlled stages, each run to equilibrium and recorded.
 
 use crate::analysis::stress::{boundary_stress, ring_radial_force};
+use crate::analysis::union::{CellRegion, UnionVolume, union_volume};
 use crate::dem::materials::{ContactModel, Material, PairParameters};
 use crate::dem::{DemFault, ParticleSet, SolverParameters, Wall, WallShape, World};
 use crate::math::DVec3;
@@ -63,8 +64,10 @@ pub fn top_height(w: &World) -> f64 {
 pub struct SampleState {
     /// Sample height, m.
     pub height_m: f64,
-    /// Void ratio `V/V_s − 1`.
-    pub void_ratio: f64,
+    /// Nominal void ratio `V/ΣV_s − 1`, `ΣV_s` the sum of the sphere volumes plus any lost
+    /// volume: cheap, so it is what a stage's progress shows; it counts overlaps twice, and a
+    /// recorded state reports the geometric one ([`VolumeState::void_ratio`]).
+    pub void_ratio_nominal: f64,
     /// Mean vertical stress (boundary average, `zz`), Pa.
     pub sigma_v_pa: f64,
     /// Top platen force over the area, Pa.
@@ -81,7 +84,8 @@ pub struct SampleState {
     pub unbalanced_force_ratio: f64,
 }
 
-/// Measures the sample. `solid_volume` in m³ (grains plus any mass lost as fines).
+/// Measures the sample. `solid_volume` in m³ (grains plus any mass lost as fines), for the
+/// nominal void ratio.
 pub fn measure(w: &World, cell: &Cell, solid_volume: f64) -> SampleState {
     let h = top_height(w);
     let area = cell.area();
@@ -91,7 +95,7 @@ pub fn measure(w: &World, cell: &Cell, solid_volume: f64) -> SampleState {
     let sigma_h = ring_radial_force(w, RING) / (2.0 * PI * cell.radius_m * h);
     SampleState {
         height_m: h,
-        void_ratio: volume / solid_volume - 1.0,
+        void_ratio_nominal: volume / solid_volume - 1.0,
         sigma_v_pa: sigma_v,
         sigma_top_pa: -w.last.wall_force[TOP].z / area,
         sigma_bottom_pa: w.last.wall_force[BOTTOM].z / area,
@@ -103,6 +107,70 @@ pub fn measure(w: &World, cell: &Cell, solid_volume: f64) -> SampleState {
         },
         coordination_number: 2.0 * w.last.pairs.touching as f64 / w.particles.len().max(1) as f64,
         unbalanced_force_ratio: w.last.unbalanced_ratio,
+    }
+}
+
+/// The cell as a region at the platens' current heights.
+pub fn cell_region(w: &World, cell: &Cell) -> CellRegion {
+    CellRegion {
+        radius_m: cell.radius_m,
+        bottom_m: match w.walls[BOTTOM].shape {
+            WallShape::Plane { point, .. } => point.z,
+            _ => unreachable!("the bottom wall is a plane"),
+        },
+        top_m: top_height(w),
+    }
+}
+
+/// The solid of the sample measured as geometry (SCIENCE.md §5): the union of the spheres
+/// inside the cell, plus the volume declared lost as fines.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct VolumeState {
+    /// The cell, m.
+    pub cell: CellRegion,
+    /// The spheres' volume by parts, m³.
+    pub union: UnionVolume,
+    /// Volume declared lost as fines (counted as solid), m³.
+    pub lost_m3: f64,
+}
+
+impl VolumeState {
+    /// Measures the spheres of `w` in `cell`; `families` as [`union_volume`]'s, `lost_m3` the
+    /// declared lost volume, m³.
+    pub fn measure(w: &World, cell: &Cell, families: &[u64], lost_m3: f64) -> Self {
+        let region = cell_region(w, cell);
+        let p = &w.particles;
+        VolumeState {
+            cell: region,
+            union: union_volume(&p.pos, &p.radius, families, &region),
+            lost_m3,
+        }
+    }
+
+    /// The void ratio of the geometric solid, `V_cell/(V(∪B ∩ cell) + V_lost) − 1`.
+    pub fn void_ratio(&self) -> f64 {
+        self.cell.volume() / (self.union.union_m3 + self.lost_m3) - 1.0
+    }
+
+    /// The void ratio of the spheres alone, `V_cell/V(∪B ∩ cell) − 1` (differs from
+    /// [`VolumeState::void_ratio`] where volume is declared lost).
+    pub fn void_ratio_spheres(&self) -> f64 {
+        self.cell.volume() / self.union.union_m3 - 1.0
+    }
+
+    /// The nominal void ratio, `V_cell/(ΣV + V_lost) − 1`.
+    pub fn void_ratio_nominal(&self) -> f64 {
+        self.cell.volume() / (self.union.spheres_m3 + self.lost_m3) - 1.0
+    }
+
+    /// The nominal solid `ΣV + V_lost`, m³.
+    pub fn solid_m3(&self) -> f64 {
+        self.union.spheres_m3 + self.lost_m3
+    }
+
+    /// Solid that takes no space, `ΣV − V(∪B ∩ cell)`, as a fraction of the solid.
+    pub fn hidden_fraction(&self) -> f64 {
+        self.union.hidden_m3() / self.solid_m3()
     }
 }
 
@@ -215,7 +283,8 @@ pub enum StageError {
     Fault(#[from] DemFault),
     /// The stage did not reach equilibrium.
     #[error(
-        "stage {stage} (target {target_pa:.4e} Pa) did not reach equilibrium in {steps} steps: top stress {sigma_top_pa:.4e} Pa, unbalanced ratio {unbalanced:.2e} (raise solver.max_steps_per_stage or solver.equilibrium_tolerance)"
+        "stage {stage} (target {target_pa:.4e} Pa) did not reach equilibrium in {steps} steps: top stress {sigma_top_pa:.4e} Pa, unbalanced ratio {unbalanced:.2e}{releases} (raise solver.max_steps_per_stage or solver.equilibrium_tolerance)",
+        releases = unfinished_releases(unfinished)
     )]
     NotConverged {
         /// Stage number.
@@ -228,6 +297,8 @@ pub enum StageError {
         sigma_top_pa: f64,
         /// Last unbalanced ratio.
         unbalanced: f64,
+        /// Ids of the grains whose fragment release had not ended.
+        unfinished: Vec<u64>,
     },
     /// A particle left the cell.
     #[error(
@@ -276,6 +347,20 @@ pub enum StageError {
     Stopped(String),
 }
 
+/// The grains of unfinished releases, for a message: empty when there are none.
+fn unfinished_releases(ids: &[u64]) -> String {
+    if ids.is_empty() {
+        return String::new();
+    }
+    let shown: Vec<String> = ids.iter().take(12).map(|id| id.to_string()).collect();
+    format!(
+        ", and the releases of {} fragments' overlaps had not ended (ids {}{}; a release takes its birth overlap over I_sep √(σ_v/ρ) Δt steps, I_sep = crushing.release_inertial_number)",
+        ids.len(),
+        shown.join(", "),
+        if ids.len() > shown.len() { ", ..." } else { "" }
+    )
+}
+
 /// Kinetic energy above this many times the stored elastic energy plus the boundary work is a
 /// blow-up: a quasi-static test never comes near it.
 pub const KINETIC_BLOWUP_FACTOR: f64 = 10.0;
@@ -308,7 +393,7 @@ pub fn check_faults(w: &World, limit: f64) -> Result<(), StageError> {
         });
     }
     let kinetic = w.kinetic_energy();
-    let reference = w.elastic_energy() + w.energy.boundary_work_j.abs();
+    let reference = w.elastic_energy() + w.energy.boundary_work_j.abs() + w.energy.release_j.abs();
     if kinetic > KINETIC_BLOWUP_FACTOR * reference && kinetic > 0.0 {
         let fastest = (0..p.len())
             .max_by(|&x, &y| p.vel[x].length().total_cmp(&p.vel[y].length()))
@@ -379,8 +464,28 @@ pub struct StageEnd {
     pub paused: bool,
 }
 
-/// A crushing check: `(world, σ_v in Pa, at equilibrium) → grains replaced`.
-pub type CrushHook<'a> = dyn FnMut(&mut World, f64, bool) -> usize + 'a;
+/// What a stage asks of the crushing.
+pub trait StageCrushing {
+    /// A crushing check under the sample's vertical stress `sigma_v` (Pa): the grains
+    /// replaced.
+    fn check(&mut self, w: &mut World, sigma_v: f64) -> usize;
+    /// At every equilibrium check: the ids of the grains whose fragment releases have not
+    /// ended (a stage is not in equilibrium while there is one), after pacing them to the
+    /// vertical stress `sigma_v` (Pa) and noting their speeds.
+    fn unfinished_releases(&mut self, w: &mut World, sigma_v: f64) -> Vec<u64>;
+}
+
+/// No crushing (preparation, uncrushable tests).
+pub struct NoCrushing;
+
+impl StageCrushing for NoCrushing {
+    fn check(&mut self, _: &mut World, _: f64) -> usize {
+        0
+    }
+    fn unfinished_releases(&mut self, _: &mut World, _: f64) -> Vec<u64> {
+        Vec::new()
+    }
+}
 
 /// Progress of a running stage, passed to the callback at each check.
 #[derive(Clone, Copy, Debug)]
@@ -393,13 +498,16 @@ pub struct StageProgress {
     pub steps: usize,
     /// Particles now (grains and fragments).
     pub particles: usize,
+    /// Grains in fragment releases that have not ended.
+    pub releasing: usize,
     /// Current measurements.
     pub state: SampleState,
 }
 
 /// Runs the servo towards `target_pa` until equilibrium. `progress` is called at every check and
-/// may stop the run by returning an error message; `crush` every `ctl.crush_interval` steps and
-/// at equilibrium, where a check that replaces grains sends the stage on. Returns the steps taken.
+/// may stop the run by returning an error message; `crush` checks every `ctl.crush_interval`
+/// steps and at equilibrium, where a check that replaces grains sends the stage on, and the
+/// stage is not in equilibrium while a fragment release is unfinished. Returns the steps taken.
 #[allow(clippy::too_many_arguments)]
 pub fn run_stage(
     w: &mut World,
@@ -409,7 +517,7 @@ pub fn run_stage(
     target_pa: f64,
     ctl: &StageControl,
     progress: &mut dyn FnMut(&StageProgress) -> Result<(), String>,
-    crush: &mut CrushHook,
+    crush: &mut dyn StageCrushing,
     resume: StageResume,
 ) -> Result<StageEnd, StageError> {
     let area = cell.area();
@@ -453,17 +561,19 @@ pub fn run_stage(
         let mut replaced_now = false;
         if ctl.crush_interval > 0 && steps.is_multiple_of(ctl.crush_interval) {
             let sigma_v = measure(w, cell, solid_volume).sigma_v_pa;
-            replaced_now = crush(w, sigma_v, false) > 0;
+            replaced_now = crush.check(w, sigma_v) > 0;
         }
         if steps.is_multiple_of(ctl.check_interval) && !replaced_now {
             let state = measure(w, cell, solid_volume);
             check_inside(w, cell)?;
             check_faults(w, ctl.max_overlap_ratio)?;
+            let unfinished = crush.unfinished_releases(w, state.sigma_v_pa);
             progress(&StageProgress {
                 stage,
                 target_pa,
                 steps,
                 particles: w.particles.len(),
+                releasing: unfinished.len(),
                 state,
             })
             .map_err(StageError::Stopped)?;
@@ -471,7 +581,8 @@ pub fn run_stage(
             let ok_stress = error.abs() < ctl.stress_tolerance;
             if ok_stress
                 && state.unbalanced_force_ratio < ctl.equilibrium_tolerance
-                && crush(w, state.sigma_v_pa, true) == 0
+                && unfinished.is_empty()
+                && crush.check(w, state.sigma_v_pa) == 0
             {
                 w.walls[TOP].velocity = DVec3::ZERO;
                 return Ok(StageEnd {
@@ -496,6 +607,7 @@ pub fn run_stage(
                     steps,
                     sigma_top_pa: state.sigma_top_pa,
                     unbalanced: state.unbalanced_force_ratio,
+                    unfinished,
                 });
             }
         }

@@ -13,7 +13,7 @@
 //! `|e − e_target| < tolerance` or the attempts run out (the closest attempt is kept).
 
 use super::oedometer::{
-    Cell, StageControl, StageError, StageProgress, StageResume, TOP, run_stage, top_height,
+    Cell, NoCrushing, StageControl, StageError, StageProgress, StageResume, TOP, run_stage,
 };
 use crate::dem::{ParticleSet, SolverParameters, World};
 use crate::math::DVec3;
@@ -266,7 +266,7 @@ pub fn prepare(
             plan.seating_pa,
             &rough,
             progress,
-            &mut |_, _, _| 0,
+            &mut NoCrushing,
             StageResume::new_stage(&mut |_| false),
         )?
         .steps as u64;
@@ -280,11 +280,12 @@ pub fn prepare(
             plan.seating_pa,
             &plan.control,
             progress,
-            &mut |_, _, _| 0,
+            &mut NoCrushing,
             StageResume::new_stage(&mut |_| false),
         )?
         .steps as u64;
-        let e = plan.cell.area() * top_height(&w) / vs - 1.0;
+        let families = vec![u64::MAX; w.particles.len()];
+        let e = super::oedometer::VolumeState::measure(&w, &plan.cell, &families, 0.0).void_ratio();
         Ok((w, e, steps))
     };
 

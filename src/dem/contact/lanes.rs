@@ -175,15 +175,7 @@ fn timed_ranking(builds: &[Isa]) -> Vec<Isa> {
             for _ in 0..4 {
                 sort_pairs_with(isa, &ch, true, &decaying, &mut sorted);
                 let plain = sorted.plain();
-                pairs_with::<false>(
-                    isa,
-                    &mut ch,
-                    plain,
-                    &law,
-                    1e-6,
-                    0.0,
-                    &mut PairTotals::default(),
-                );
+                pairs_with::<false>(isa, &mut ch, plain, &law, 1e-6, &mut PairTotals::default());
             }
             if round > 0 {
                 least[b] = least[b].min(start.elapsed().as_secs_f64());
@@ -905,7 +897,6 @@ fn pairs_body<const REF: bool>(
     idx: &[u16],
     law: &ContactLaw,
     dt: f64,
-    reference_force_cap: f64,
     t: &mut PairTotals,
     stage_full: impl Fn(&mut Block, &Chunk, &[u16]),
     unstage_full: impl Fn(&Block, &mut Chunk, &[u16]),
@@ -935,22 +926,14 @@ fn pairs_body<const REF: bool>(
             stage_scalar(&mut b, ch, block);
         }
         if REF {
-            decay_references(
-                &mut b,
-                ch,
-                block,
-                &law.params,
-                reference_force_cap,
-                &mut decayed,
-            );
+            decay_references(&mut b, ch, block, &law.params, &mut decayed);
         }
         evaluate::<REF>(&mut b, &c);
         if REF {
             for (l, (r, h)) in decayed.iter().enumerate().take(block.len()) {
                 if b.valid[l] {
                     let e = &mut ch.references[*r];
-                    (e.delta_ref, e.delta_ref_step, e.capped) =
-                        (h.delta_ref, h.delta_ref_step, h.capped);
+                    (e.delta_ref, e.delta_ref_step) = (h.delta_ref, h.delta_ref_step);
                 }
             }
         }
@@ -988,7 +971,6 @@ fn decay_references(
     ch: &Chunk,
     block: &[u16],
     params: &PairParameters,
-    cap: f64,
     decayed: &mut [(usize, ContactHistory); LANES],
 ) {
     for (l, &k) in block.iter().enumerate() {
@@ -999,7 +981,6 @@ fn decay_references(
         let mut h = ContactHistory {
             delta_ref: e.delta_ref,
             delta_ref_step: e.delta_ref_step,
-            capped: e.capped,
             ..Default::default()
         };
         // The overlap and effective radius as `pair_force` and `evaluate` compute them.
@@ -1007,7 +988,7 @@ fn decay_references(
         let overlap = (b.ra[l] + b.rb[l]) - d.length_squared().sqrt();
         let (r_eff, _) = effective_radius_and_mass(b.ra[l], b.rb[l], b.ma[l], b.mb[l]);
         b.work[l] = if overlap > 0.0 && h.delta_ref > 0.0 {
-            decay_reference_overlap(params, overlap, r_eff, cap, &mut h)
+            decay_reference_overlap(params, overlap, r_eff, &mut h)
         } else {
             0.0
         };
@@ -1023,7 +1004,6 @@ fn pairs_avx2<const REF: bool>(
     idx: &[u16],
     law: &ContactLaw,
     dt: f64,
-    cap: f64,
     t: &mut PairTotals,
 ) {
     // SAFETY: this function runs only where the CPU has AVX2; the body passes full blocks of
@@ -1031,7 +1011,7 @@ fn pairs_avx2<const REF: bool>(
     let stage = |b: &mut Block, ch: &Chunk, block: &[u16]| unsafe { stage_avx2(b, ch, block) };
     // SAFETY: as above.
     let unstage = |b: &Block, ch: &mut Chunk, block: &[u16]| unsafe { unstage_avx2(b, ch, block) };
-    pairs_body::<REF>(ch, idx, law, dt, cap, t, stage, unstage)
+    pairs_body::<REF>(ch, idx, law, dt, t, stage, unstage)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -1041,7 +1021,6 @@ fn pairs_avx512<const REF: bool>(
     idx: &[u16],
     law: &ContactLaw,
     dt: f64,
-    cap: f64,
     t: &mut PairTotals,
 ) {
     // SAFETY: this function runs only where the CPU has AVX-512F and VL (and so AVX2); the body
@@ -1049,7 +1028,7 @@ fn pairs_avx512<const REF: bool>(
     let stage = |b: &mut Block, ch: &Chunk, block: &[u16]| unsafe { stage_avx2(b, ch, block) };
     // SAFETY: as above.
     let unstage = |b: &Block, ch: &mut Chunk, block: &[u16]| unsafe { unstage_avx2(b, ch, block) };
-    pairs_body::<REF>(ch, idx, law, dt, cap, t, stage, unstage)
+    pairs_body::<REF>(ch, idx, law, dt, t, stage, unstage)
 }
 
 /// Evaluates the plain Hertz–Mindlin pairs `idx` (indices into the chunk, all overlapping,
@@ -1062,21 +1041,20 @@ pub(super) fn plain_pairs(
     dt: f64,
     t: &mut PairTotals,
 ) {
-    pairs_with::<false>(Isa::best(), ch, idx, law, dt, 0.0, t)
+    pairs_with::<false>(Isa::best(), ch, idx, law, dt, t)
 }
 
 /// [`plain_pairs`] for pairs in a reference overlap (fragments being separated; each has an
-/// entry in the chunk's references): decays it first, as `ContactLaw::force` does, under the
-/// cap `reference_force_cap` (N), and writes it back.
+/// entry in the chunk's references): decays it first, as `ContactLaw::force` does, and writes
+/// it back.
 pub(super) fn reference_pairs(
     ch: &mut Chunk,
     idx: &[u16],
     law: &ContactLaw,
     dt: f64,
-    reference_force_cap: f64,
     t: &mut PairTotals,
 ) {
-    pairs_with::<true>(Isa::best(), ch, idx, law, dt, reference_force_cap, t)
+    pairs_with::<true>(Isa::best(), ch, idx, law, dt, t)
 }
 
 /// [`plain_pairs`] (`REF` false) or [`reference_pairs`] with the build `isa`, which must be
@@ -1087,18 +1065,17 @@ fn pairs_with<const REF: bool>(
     idx: &[u16],
     law: &ContactLaw,
     dt: f64,
-    cap: f64,
     t: &mut PairTotals,
 ) {
     assert!(isa.runs(), "{isa:?} does not run here");
     match isa {
-        Isa::Portable => pairs_body::<REF>(ch, idx, law, dt, cap, t, stage_scalar, unstage_scalar),
+        Isa::Portable => pairs_body::<REF>(ch, idx, law, dt, t, stage_scalar, unstage_scalar),
         // SAFETY: the CPU supports AVX2, checked just above.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { pairs_avx2::<REF>(ch, idx, law, dt, cap, t) },
+        Isa::Avx2 => unsafe { pairs_avx2::<REF>(ch, idx, law, dt, t) },
         // SAFETY: the CPU supports AVX-512F and VL (and so AVX2), checked just above.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { pairs_avx512::<REF>(ch, idx, law, dt, cap, t) },
+        Isa::Avx512 => unsafe { pairs_avx512::<REF>(ch, idx, law, dt, t) },
     }
 }
 
@@ -1386,7 +1363,7 @@ mod tests {
         // Every build this CPU runs gives the same bits as the dispatched one.
         for isa in Isa::here() {
             let with = |ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt, t: &mut PairTotals| {
-                pairs_with::<false>(isa, ch, idx, law, dt, 0.0, t)
+                pairs_with::<false>(isa, ch, idx, law, dt, t)
             };
             assert_eq!(dispatched, run(&with), "{isa:?}");
         }
@@ -1399,7 +1376,7 @@ mod tests {
         assert_eq!([torque[2 * gone], torque[2 * gone + 1]], [DVec3::ZERO; 2]);
         for k in (0..n).filter(|&k| k != gone) {
             let mut h = crate::dem::contact::assemble(&h0[k], None, None);
-            let (f, ca, cb) = pair_force(&p, i[k] as usize, j[k] as usize, &law, &mut h, 1e-7, 0.0)
+            let (f, ca, cb) = pair_force(&p, i[k] as usize, j[k] as usize, &law, &mut h, 1e-7)
                 .expect("overlapping");
             let spring = Spring {
                 shear: h.shear,
@@ -1443,7 +1420,7 @@ mod tests {
             p.radius[a] + p.radius[b] - (p.pos[a] - p.pos[b]).length()
         };
         // Reference overlaps past the overlap (no force), below it, nearly at it, decaying
-        // to zero in this step or slowly, capped or not.
+        // to zero in this step or slowly.
         let refs0: Vec<Reference> = (0..n)
             .map(|k| {
                 let ov = overlap(k).abs();
@@ -1452,65 +1429,61 @@ mod tests {
                     pair: k as u32,
                     delta_ref,
                     delta_ref_step: delta_ref * [1e-3, 0.3, 1.0, 1e-6][k % 4],
-                    capped: k % 3 != 0,
                 }
             })
             .collect();
         let idx: Vec<u16> = (0..n as u16).collect();
-        type Kernel<'k> = &'k dyn Fn(&mut Chunk, &[u16], &ContactLaw, f64, f64, &mut PairTotals);
-        let (mut waited, mut ran, mut held, mut inside) = (0, 0, 0, 0);
-        for cap in [0.0, 1e-4, 1e-2, 0.3, 30.0] {
-            // Every pair through `kernel`: springs, forces, torques, normal forces, reference
-            // overlaps and totals, as text (which tells -0 from 0).
-            let run = |kernel: Kernel| {
-                let mut o = OwnedPairs::new(h0.clone());
-                let mut refs = refs0.clone();
-                let mut t = PairTotals::default();
-                let mut slots = vec![0; i.len()];
-                index_references(&refs, 0, &mut slots);
-                let mut ch = Chunk {
-                    references: &mut refs,
-                    slots: &slots,
-                    ..o.chunk(&p, &i, &j)
-                };
-                kernel(&mut ch, &idx, &law, 1e-7, cap, &mut t);
-                let out = format!("{:?}", (&o.spring, &o.force, &o.torque, &o.normal_force));
-                (out, format!("{t:?}"), refs)
+        type Kernel<'k> = &'k dyn Fn(&mut Chunk, &[u16], &ContactLaw, f64, &mut PairTotals);
+        // Every pair through `kernel`: springs, forces, torques, normal forces, reference
+        // overlaps and totals, as text (which tells -0 from 0).
+        let run = |kernel: Kernel| {
+            let mut o = OwnedPairs::new(h0.clone());
+            let mut refs = refs0.clone();
+            let mut t = PairTotals::default();
+            let mut slots = vec![0; i.len()];
+            index_references(&refs, 0, &mut slots);
+            let mut ch = Chunk {
+                references: &mut refs,
+                slots: &slots,
+                ..o.chunk(&p, &i, &j)
             };
-            let scalar = run(&super::super::special_pairs);
-            let dispatched = run(&reference_pairs);
-            assert_eq!(scalar, dispatched, "cap {cap}");
-            for isa in Isa::here() {
-                let with = |ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt, cap, t: &mut _| {
-                    pairs_with::<true>(isa, ch, idx, law, dt, cap, t)
-                };
-                assert_eq!(scalar, run(&with), "{isa:?}, cap {cap}");
+            kernel(&mut ch, &idx, &law, 1e-7, &mut t);
+            let out = format!("{:?}", (&o.spring, &o.force, &o.torque, &o.normal_force));
+            (out, format!("{t:?}"), refs)
+        };
+        let scalar = run(&super::super::special_pairs);
+        let dispatched = run(&reference_pairs);
+        assert_eq!(scalar, dispatched);
+        for isa in Isa::here() {
+            let with = |ch: &mut Chunk, idx: &[u16], law: &ContactLaw, dt, t: &mut _| {
+                pairs_with::<true>(isa, ch, idx, law, dt, t)
+            };
+            assert_eq!(scalar, run(&with), "{isa:?}");
+        }
+        let refs = &scalar.2;
+        assert_eq!(
+            refs[gone],
+            Reference {
+                pair: gone as u32,
+                ..Default::default()
             }
-            let refs = &scalar.2;
-            assert_eq!(
-                refs[gone],
-                Reference {
-                    pair: gone as u32,
-                    ..Default::default()
-                }
-            );
-            for (k, (a, b)) in refs0
-                .iter()
-                .zip(refs)
-                .enumerate()
-                .filter(|&(k, _)| k != gone)
-            {
-                let free = (a.delta_ref - a.delta_ref_step).max(0.0);
-                waited += (b.delta_ref == a.delta_ref && free < a.delta_ref) as usize;
-                ran += (b.delta_ref == free) as usize;
-                held += (b.delta_ref != a.delta_ref && b.delta_ref != free) as usize;
-                inside += (overlap(k) <= b.delta_ref) as usize;
-            }
+        );
+        let (mut ended, mut ran, mut inside) = (0, 0, 0);
+        for (k, (a, b)) in refs0
+            .iter()
+            .zip(refs)
+            .enumerate()
+            .filter(|&(k, _)| k != gone)
+        {
+            assert_eq!(b.delta_ref, (a.delta_ref - a.delta_ref_step).max(0.0));
+            ended += (b.delta_ref == 0.0) as usize;
+            ran += (b.delta_ref > 0.0) as usize;
+            inside += (overlap(k) <= b.delta_ref) as usize;
         }
         // Every branch of the decay and of the law was taken.
         assert!(
-            waited > 0 && ran > 0 && held > 0 && inside > 0,
-            "{waited} waited, {ran} ran, {held} held at the cap, {inside} inside"
+            ended > 0 && ran > 0 && inside > 0,
+            "{ended} ended, {ran} ran, {inside} inside"
         );
     }
 

@@ -15,11 +15,9 @@ pub struct ContactHistory {
     /// Reference overlap, m: the normal law acts on `δ − δ_ref` (used for fragments born
     /// overlapping; 0 for every ordinary contact).
     pub delta_ref: f64,
-    /// Decrease of `delta_ref` per step, m (the reference overlap falls linearly to zero).
+    /// Decrease of `delta_ref` per step, m: the reference overlap falls linearly to zero, at
+    /// the pace of the release (docs/crushing.md, "Fragments that make room").
     pub delta_ref_step: f64,
-    /// The decay of `delta_ref` waits while the contact's elastic force would exceed the
-    /// kinematics' `reference_force_cap`.
-    pub capped: bool,
     /// Tangential stiffness of the previous step, N/m (for the energy budget).
     pub tangential_stiffness: f64,
 }
@@ -39,8 +37,6 @@ pub struct ContactKinematics {
     pub r_eff: f64,
     /// Effective (inertial) mass `m*`, kg.
     pub m_eff: f64,
-    /// Largest elastic force a capped decaying reference overlap may build, N (0 = none).
-    pub reference_force_cap: f64,
 }
 
 /// The result of the force law for one contact in one step.
@@ -68,22 +64,6 @@ pub struct ContactForce {
     pub stiffening_work: f64,
     /// Elastic energy released in this step by the decay of the reference overlap, J.
     pub reference_work: f64,
-}
-
-/// Effective overlap (m) at which the elastic normal force is `force` (N).
-#[inline]
-pub fn overlap_at_force(p: &PairParameters, r_eff: f64, force: f64) -> f64 {
-    match p.model {
-        ContactModel::HertzMindlin => hertz_quotient(p, r_eff, force).powf(2.0 / 3.0),
-        ContactModel::Linear { kn, .. } => force / kn,
-    }
-}
-
-/// `F / ((4/3) E* √R*)` (m^{3/2}): its power `2/3` is the Hertz overlap at the elastic force
-/// `force` (N), for the effective radius `r_eff` (m).
-#[inline]
-fn hertz_quotient(p: &PairParameters, r_eff: f64, force: f64) -> f64 {
-    force / (4.0 / 3.0 * p.e_star * r_eff.sqrt())
 }
 
 /// Elastic energy of the normal spring at effective overlap `delta` (m), J (0 when `delta ≤ 0`).
@@ -191,7 +171,7 @@ impl ContactLaw {
         let p = &self.params;
         let n = k.normal;
         let reference_work = if h.delta_ref > 0.0 {
-            decay_reference_overlap(p, k.overlap, k.r_eff, k.reference_force_cap, h)
+            decay_reference_overlap(p, k.overlap, k.r_eff, h)
         } else {
             0.0
         };
@@ -288,83 +268,25 @@ impl ContactLaw {
 }
 
 /// Decays the reference overlap of `h` by one step, for a contact of geometric overlap
-/// `overlap` (m) and effective radius `r_eff` (m) whose decay, if capped, may build no more
-/// than the elastic force `cap` (N, 0 = none); returns the elastic energy released, J:
-/// `U(δ − δ_ref,new) − U(δ − δ_ref,old)`. Fragments only, so kept out of line.
+/// `overlap` (m) and effective radius `r_eff` (m); returns the elastic energy released, J:
+/// `U(δ − δ_ref,new) − U(δ − δ_ref,old)`. The fall is linear and always ends: the fragments
+/// push their neighbours aside at the pace set at their birth. Fragments only, so kept out of
+/// line.
 #[inline(never)]
 pub(super) fn decay_reference_overlap(
     p: &PairParameters,
     overlap: f64,
     r_eff: f64,
-    cap: f64,
     h: &mut ContactHistory,
 ) -> f64 {
-    let target = (h.delta_ref - h.delta_ref_step).max(0.0);
-    let mut new_ref = target;
-    // The decay waits while it would push harder than the cap: fragments held by their
-    // neighbours then press on them no harder than their parent was pressed, instead of
-    // building a huge, stiff overlap that no global time step integrates stably.
-    if h.capped && cap > 0.0 {
-        new_ref = capped_decay_without_power(p, overlap, r_eff, cap, h.delta_ref, target)
-            .unwrap_or_else(|| {
-                target
-                    .max(overlap - overlap_at_force(p, r_eff, cap))
-                    .min(h.delta_ref)
-            });
-    }
-    // A decay that waits (most steps of a capped one) releases nothing: `U(x) − U(x)` is 0 to
-    // the bit, so the two powers are left out.
-    let work = if new_ref == h.delta_ref && overlap.is_finite() {
-        0.0
-    } else {
-        normal_energy(p, r_eff, overlap - new_ref) - normal_energy(p, r_eff, overlap - h.delta_ref)
-    };
+    let new_ref = (h.delta_ref - h.delta_ref_step).max(0.0);
+    let work =
+        normal_energy(p, r_eff, overlap - new_ref) - normal_energy(p, r_eff, overlap - h.delta_ref);
     h.delta_ref = new_ref;
     if new_ref == 0.0 {
         h.delta_ref_step = 0.0;
-        h.capped = false;
     }
     work
-}
-
-/// Relative margin of [`capped_decay_without_power`]'s tests: far above the error of its
-/// `x √x` (a few ulp) and of the library's `powf` (under 1 ulp in glibc), far below any change
-/// of the state that matters.
-const CAP_TEST_MARGIN: f64 = 1e-12;
-
-/// The capped decay's new reference overlap (m), `max(target, δ − δ_cap).min(δ_ref)` with
-/// `δ_cap` the Hertz overlap at the cap ([`overlap_at_force`], a power `2/3`), where the
-/// answer is certain without that power, else `None`. `δ_cap = q^{2/3}` with `q` the
-/// [`hertz_quotient`] of the cap, so comparing `x^{3/2} = x √x` with `q` tells on
-/// which side of `δ_cap` an overlap `x` lies. With a margin the answer is the same to the bit:
-/// - the decay waits when the force on the present effective overlap is already past the cap
-///   (`δ − δ_ref ≥ δ_cap`): `δ_ref` stays;
-/// - it runs freely when the force on the next one stays under it (`δ − target ≤ δ_cap`).
-///
-/// Most steps of a capped decay are one of the two (70 % wait in the default run).
-#[inline]
-fn capped_decay_without_power(
-    p: &PairParameters,
-    overlap: f64,
-    r_eff: f64,
-    cap: f64,
-    delta_ref: f64,
-    target: f64,
-) -> Option<f64> {
-    if !matches!(p.model, ContactModel::HertzMindlin) {
-        return None;
-    }
-    // The quotient `overlap_at_force` raises to the power.
-    let q = hertz_quotient(p, r_eff, cap);
-    let x_wait = overlap - delta_ref;
-    if x_wait > 0.0 && x_wait * x_wait.sqrt() > q * (1.0 + CAP_TEST_MARGIN) {
-        return Some(delta_ref);
-    }
-    let x_free = overlap - target;
-    if x_free <= 0.0 || x_free * x_free.sqrt() < q * (1.0 - CAP_TEST_MARGIN) {
-        return Some(target.min(delta_ref));
-    }
-    None
 }
 
 /// Rolling resistance (Ai et al. 2011, model C without its dashpot): advances the spring torque
@@ -422,7 +344,6 @@ mod tests {
             rel_omega: DVec3::ZERO,
             r_eff: 0.25e-3,
             m_eff: 1e-6,
-            reference_force_cap: 0.0,
         }
     }
 
@@ -469,77 +390,25 @@ mod tests {
         assert!((f.normal_force - 1e5 * 0.5e-6).abs() < 1e-12);
     }
 
-    /// The decay as written before [`capped_decay_without_power`]: three powers every step.
-    fn decay_with_powers(p: &PairParameters, k: &ContactKinematics, h: &mut ContactHistory) -> f64 {
-        let mut new_ref = (h.delta_ref - h.delta_ref_step).max(0.0);
-        if h.capped && k.reference_force_cap > 0.0 {
-            new_ref = new_ref
-                .max(k.overlap - overlap_at_force(p, k.r_eff, k.reference_force_cap))
-                .min(h.delta_ref);
-        }
-        let work = normal_energy(p, k.r_eff, k.overlap - new_ref)
-            - normal_energy(p, k.r_eff, k.overlap - h.delta_ref);
-        h.delta_ref = new_ref;
-        if new_ref == 0.0 {
-            h.delta_ref_step = 0.0;
-            h.capped = false;
-        }
-        work
-    }
-
     #[test]
-    fn capped_decay_without_powers_gives_the_same_bits() {
-        use rand::{RngExt, SeedableRng};
+    fn reference_overlap_falls_linearly_to_zero_and_releases_its_energy() {
         let p = params(ContactModel::HertzMindlin, 0.5, 0.5);
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let mut shortcut = 0;
-        let n = 200_000;
-        for case in 0..n {
-            let mut k = kin(0.0, DVec3::ZERO);
-            k.r_eff = 10f64.powf(rng.random_range(-5.0..-3.0));
-            k.reference_force_cap = 10f64.powf(rng.random_range(-3.0..2.0));
-            let cap_overlap = overlap_at_force(&p, k.r_eff, k.reference_force_cap);
-            let delta_ref = cap_overlap * 10f64.powf(rng.random_range(-2.0..2.0));
-            let h0 = ContactHistory {
-                delta_ref,
-                delta_ref_step: delta_ref * rng.random_range(0.0..0.01),
-                capped: true,
-                ..Default::default()
-            };
-            let target = (h0.delta_ref - h0.delta_ref_step).max(0.0);
-            // Overlaps on both sides of each boundary of the tests, down to a few ulp from it.
-            let edge = [delta_ref, target][case % 2] + cap_overlap;
-            let rel = match case % 4 {
-                0 | 1 => rng.random_range(-1e-2..1e-2),
-                2 => rng.random_range(-1e-11..1e-11),
-                _ => rng.random_range(-8.0..8.0) * f64::EPSILON,
-            };
-            k.overlap = if case % 97 == 0 {
-                rng.random_range(0.0..2.0) * target
-            } else {
-                edge * (1.0 + rel)
-            };
-            let (mut a, mut b) = (h0, h0);
-            let cap = k.reference_force_cap;
-            let work = decay_reference_overlap(&p, k.overlap, k.r_eff, cap, &mut a);
-            let expect = decay_with_powers(&p, &k, &mut b);
-            assert_eq!(
-                work.to_bits(),
-                expect.to_bits(),
-                "work, case {case}: {k:?} {h0:?}"
-            );
-            let bits =
-                |h: &ContactHistory| (h.delta_ref.to_bits(), h.delta_ref_step.to_bits(), h.capped);
-            assert_eq!(bits(&a), bits(&b), "history, case {case}: {k:?} {h0:?}");
-            let quick =
-                capped_decay_without_power(&p, k.overlap, k.r_eff, cap, h0.delta_ref, target);
-            shortcut += quick.is_some() as usize;
+        let (overlap, r_eff) = (3e-6, 0.25e-3);
+        let mut h = ContactHistory {
+            delta_ref: 2.5e-6,
+            delta_ref_step: 1e-6,
+            ..Default::default()
+        };
+        let mut released = 0.0;
+        let mut steps = 0;
+        while h.delta_ref > 0.0 {
+            released += decay_reference_overlap(&p, overlap, r_eff, &mut h);
+            steps += 1;
         }
-        // Most cases away from the boundaries take the shortcut; those within 1e-11 do not.
-        assert!(
-            shortcut > n * 45 / 100 && shortcut < n * 80 / 100,
-            "{shortcut} of {n}"
-        );
+        // 2.5 steps' worth: three steps, the last one short, and the pace then forgotten.
+        assert_eq!((steps, h.delta_ref, h.delta_ref_step), (3, 0.0, 0.0));
+        let u = |x: f64| normal_energy(&p, r_eff, x);
+        assert!((released - (u(overlap) - u(overlap - 2.5e-6))).abs() < 1e-12 * u(overlap));
     }
 
     #[test]

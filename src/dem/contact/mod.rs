@@ -341,14 +341,12 @@ pub struct Reference {
     pub delta_ref: f64,
     /// Decrease of `delta_ref` per step, m.
     pub delta_ref_step: f64,
-    /// The decay waits while the force would exceed the cap.
-    pub capped: bool,
 }
 
 impl Reference {
     /// True while it still holds an overlap (or a pending decay).
     fn active(&self) -> bool {
-        self.delta_ref != 0.0 || self.delta_ref_step != 0.0 || self.capped
+        self.delta_ref != 0.0 || self.delta_ref_step != 0.0
     }
 }
 
@@ -402,7 +400,6 @@ fn assemble(
         rolling: rolling.copied().unwrap_or(DVec3::ZERO),
         delta_ref: r.delta_ref,
         delta_ref_step: r.delta_ref_step,
-        capped: r.capped,
         tangential_stiffness: spring.tangential_stiffness,
     }
 }
@@ -806,7 +803,6 @@ impl ContactSet {
                     pair: p as u32,
                     delta_ref: h.delta_ref,
                     delta_ref_step: h.delta_ref_step,
-                    capped: h.capped,
                 };
                 r.active().then_some(r)
             })
@@ -975,6 +971,37 @@ impl ContactSet {
             .map_or(0.0, |r| self.references[r].delta_ref)
     }
 
+    /// The pairs whose reference overlap is still being released (fragments making room), in
+    /// pair order.
+    pub fn releasing(&self) -> impl Iterator<Item = usize> + '_ {
+        self.references
+            .iter()
+            .filter(|r| r.delta_ref > 0.0)
+            .map(|r| r.pair as usize)
+    }
+
+    /// Sets the fall per step (m) of the reference overlaps of `paces`' pairs, `(pair, step)`
+    /// in pair order (as [`ContactSet::releasing`] gives them).
+    pub fn set_release_steps(&mut self, paces: &[(usize, f64)]) {
+        let mut r = 0;
+        for &(pair, step) in paces {
+            while self.references[r].pair as usize != pair {
+                r += 1;
+            }
+            self.references[r].delta_ref_step = step;
+        }
+    }
+
+    /// Per particle of `n`: whether it is in a release ([`ContactSet::releasing`]).
+    pub fn particles_in_release(&self, n: usize) -> Vec<bool> {
+        let mut in_release = vec![false; n];
+        for pair in self.releasing() {
+            in_release[self.i[pair] as usize] = true;
+            in_release[self.j[pair] as usize] = true;
+        }
+        in_release
+    }
+
     /// The full history of pair `k`.
     pub fn history(&self, k: usize) -> ContactHistory {
         assemble(
@@ -986,8 +1013,7 @@ impl ContactSet {
 
     /// The pair force stage: evaluates every candidate pair, stores its force (unless
     /// [`ContactSet::sums_only`]), and returns the
-    /// step's totals (summed in a fixed order). `reference_force_cap` (N) bounds the force that
-    /// capped decaying reference overlaps may build.
+    /// step's totals (summed in a fixed order).
     ///
     /// The pairs' forces and torques are summed per particle into `force_sums` (N) and
     /// `torque_sums` (N m), one entry per particle, in pair order: for each particle its pairs
@@ -999,7 +1025,6 @@ impl ContactSet {
         p: &ParticleSet,
         params: &PairParameters,
         dt: f64,
-        reference_force_cap: f64,
         force_sums: &mut [DVec3],
         torque_sums: &mut [DVec3],
     ) -> PairTotals {
@@ -1013,7 +1038,7 @@ impl ContactSet {
             f.fill(DVec3::ZERO);
             t.fill(DVec3::ZERO);
         });
-        self.compute_forces_zeroed(p, params, dt, reference_force_cap, force_sums, torque_sums)
+        self.compute_forces_zeroed(p, params, dt, force_sums, torque_sums)
     }
 
     /// [`ContactSet::compute_forces`] into sums that hold `+0` already: a step's first half
@@ -1024,7 +1049,6 @@ impl ContactSet {
         p: &ParticleSet,
         params: &PairParameters,
         dt: f64,
-        reference_force_cap: f64,
         force_sums: &mut [DVec3],
         torque_sums: &mut [DVec3],
     ) -> PairTotals {
@@ -1035,15 +1059,7 @@ impl ContactSet {
                 .all(|f| *f == DVec3::ZERO),
             "sums cleared before the pair stage"
         );
-        self.compute_forces_by(
-            &Pool,
-            p,
-            params,
-            dt,
-            reference_force_cap,
-            force_sums,
-            torque_sums,
-        )
+        self.compute_forces_by(&Pool, p, params, dt, force_sums, torque_sums)
     }
 
     /// [`ContactSet::compute_forces_zeroed`] with the chunks run by `runner`.
@@ -1054,7 +1070,6 @@ impl ContactSet {
         p: &ParticleSet,
         params: &PairParameters,
         dt: f64,
-        reference_force_cap: f64,
         force_sums: &mut [DVec3],
         torque_sums: &mut [DVec3],
     ) -> PairTotals {
@@ -1220,7 +1235,7 @@ impl ContactSet {
                         prefetch,
                         sums: Some(&sums),
                     };
-                    *tot = force_chunk(&mut ch, &law, dt, reference_force_cap);
+                    *tot = force_chunk(&mut ch, &law, dt);
                     if owned {
                         let s = share_of(c);
                         let out = &outboxes[s];
@@ -1443,7 +1458,7 @@ fn pair_index(i: &[u32], j: &[u32], n: usize) -> (Vec<u32>, Vec<u32>, Vec<u32>) 
 /// (Hertz–Mindlin without rolling resistance: then every special pair is in a reference
 /// overlap), else with the scalar law, and returns the chunk's totals (plain pairs first, then
 /// special ones, each in pair order).
-fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f64) -> PairTotals {
+fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64) -> PairTotals {
     let lanes_apply = matches!(law.params.model, ContactModel::HertzMindlin)
         && law.params.rolling_friction == 0.0;
     // Pairs still inside a reference overlap are special.
@@ -1458,9 +1473,9 @@ fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f
     lanes::plain_pairs(ch, plain, law, dt, &mut t);
     if lanes_apply {
         // Here every special pair is one in a reference overlap.
-        lanes::reference_pairs(ch, special, law, dt, reference_force_cap, &mut t);
+        lanes::reference_pairs(ch, special, law, dt, &mut t);
     } else {
-        special_pairs(ch, special, law, dt, reference_force_cap, &mut t);
+        special_pairs(ch, special, law, dt, &mut t);
     }
     // Apart: no force, and the contact forgets its history.
     for &k in apart {
@@ -1473,15 +1488,8 @@ fn force_chunk(ch: &mut Chunk, law: &ContactLaw, dt: f64, reference_force_cap: f
 
 /// The scalar law on pairs `special` of the chunk (overlapping; a reference overlap, rolling
 /// resistance or a model the lane kernel does not take), in order: writes their results and
-/// adds to `t`. `reference_force_cap` (N) as in [`ContactSet::compute_forces`].
-fn special_pairs(
-    ch: &mut Chunk,
-    special: &[u16],
-    law: &ContactLaw,
-    dt: f64,
-    reference_force_cap: f64,
-    t: &mut PairTotals,
-) {
+/// adds to `t`.
+fn special_pairs(ch: &mut Chunk, special: &[u16], law: &ContactLaw, dt: f64, t: &mut PairTotals) {
     let p = ch.p;
     for &k in special {
         let k = k as usize;
@@ -1492,7 +1500,7 @@ fn special_pairs(
             ch.rolling.get(k),
             r.map(|r| &ch.references[r]),
         );
-        let Some((f, ca, cb)) = pair_force(p, a, b, law, &mut h, dt, reference_force_cap) else {
+        let Some((f, ca, cb)) = pair_force(p, a, b, law, &mut h, dt) else {
             ch.clear(k);
             continue;
         };
@@ -1505,7 +1513,7 @@ fn special_pairs(
         }
         if let Some(r) = r {
             let e = &mut ch.references[r];
-            (e.delta_ref, e.delta_ref_step, e.capped) = (h.delta_ref, h.delta_ref_step, h.capped);
+            (e.delta_ref, e.delta_ref_step) = (h.delta_ref, h.delta_ref_step);
         }
         ch.force[k] = f.force;
         ch.torque[2 * k] = ca.cross(f.force) + f.rolling_torque;
@@ -1561,7 +1569,6 @@ fn pair_force(
     law: &ContactLaw,
     h: &mut ContactHistory,
     dt: f64,
-    reference_force_cap: f64,
 ) -> Option<(ContactForce, DVec3, DVec3)> {
     let (ra, rb) = (p.radius[a], p.radius[b]);
     let d = p.pos[a] - p.pos[b];
@@ -1592,7 +1599,6 @@ fn pair_force(
         rel_omega: oa - ob,
         r_eff,
         m_eff,
-        reference_force_cap,
     };
     Some((law.force(&kin, h, dt), ca, cb))
 }
@@ -1713,7 +1719,6 @@ mod tests {
                         pair: k as u32,
                         delta_ref: 1e-6 * (x + 1.0),
                         delta_ref_step: 1e-8,
-                        capped: k % 10 == 0,
                     });
                 }
             }
@@ -1822,7 +1827,7 @@ mod tests {
                 c.sums_only = sums_only && step + 1 < steps;
                 // The sums start at +0, as the kick leaves them.
                 let (mut f, mut t) = (vec![DVec3::ZERO; n], vec![DVec3::ZERO; n]);
-                c.compute_forces_by(r, &p, &params, 1e-7, 0.0, &mut f, &mut t);
+                c.compute_forces_by(r, &p, &params, 1e-7, &mut f, &mut t);
                 let chunks = f
                     .chunks_mut(PARTICLE_CHUNK)
                     .zip(t.chunks_mut(PARTICLE_CHUNK));
@@ -1861,8 +1866,8 @@ mod tests {
         let (mut a, mut b) = (sets[0].clone(), sets[0].clone());
         let (mut fa, mut ta) = (vec![DVec3::X; n], vec![DVec3::Y; n]);
         let (mut fb, mut tb) = (vec![DVec3::ZERO; n], vec![DVec3::ZERO; n]);
-        a.compute_forces(&p, &params, 1e-7, 0.0, &mut fa, &mut ta);
-        b.compute_forces_zeroed(&p, &params, 1e-7, 0.0, &mut fb, &mut tb);
+        a.compute_forces(&p, &params, 1e-7, &mut fa, &mut ta);
+        b.compute_forces_zeroed(&p, &params, 1e-7, &mut fb, &mut tb);
         assert!(fa == fb && ta == tb);
         assert!(
             fa.iter().any(|f| *f != DVec3::ZERO),

@@ -64,7 +64,6 @@ fn force_kernel(c: &mut Criterion) {
                 &w.particles,
                 &w.pair_params,
                 w.solver.dt,
-                0.0,
                 &mut force,
                 &mut torque,
             )

@@ -38,6 +38,16 @@ pub const ULTIMATE_FRACTAL_DIMENSION: f64 = 2.5;
 /// this percentage (below it, what passes is crushing product).
 pub const FRACTAL_INITIAL_PERCENT: f64 = 1.0;
 
+/// A fractal fit below this coefficient of determination (or with `D < 0`) does not describe
+/// the grading: it is "not fractal yet".
+pub const FRACTAL_MIN_R_SQUARED: f64 = 0.95;
+
+/// Whether a fitted dimension `d` with coefficient of determination `r_squared` describes a
+/// fractal grading ([`FRACTAL_MIN_R_SQUARED`], `D ≥ 0`).
+pub fn is_fractal(d: Option<f64>, r_squared: Option<f64>) -> bool {
+    matches!((d, r_squared), (Some(d), Some(r2)) if d >= 0.0 && r2 >= FRACTAL_MIN_R_SQUARED)
+}
+
 /// Sieves passing less than this percentage are left out of the fractal fit: a few fragments
 /// there make the curve a staircase.
 pub const FRACTAL_MIN_PERCENT: f64 = 0.1;
@@ -351,6 +361,8 @@ pub struct BreakageIndices {
     pub fractal_fit_low_m: Option<f64>,
     /// Largest sieve of the fractal fit, m.
     pub fractal_fit_high_m: Option<f64>,
+    /// Coefficient of determination of the fractal fit.
+    pub fractal_fit_r_squared: Option<f64>,
 }
 
 /// All breakage indices of `current` against `initial`, with the same lower size `d_lower_m`
@@ -372,6 +384,7 @@ pub fn breakage_indices(
         fractal_dimension: fit.map(|f| f.dimension),
         fractal_fit_low_m: fit.map(|f| f.fit_low_m),
         fractal_fit_high_m: fit.map(|f| f.fit_high_m),
+        fractal_fit_r_squared: fit.map(|f| f.r_squared),
     }
 }
 

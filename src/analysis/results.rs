@@ -131,6 +131,7 @@ pub fn derive_compression_columns(
         r.fractal_dimension = b.fractal_dimension;
         r.fractal_fit_low_m = b.fractal_fit_low_m;
         r.fractal_fit_high_m = b.fractal_fit_high_m;
+        r.fractal_fit_r_squared = b.fractal_fit_r_squared;
     }
 }
 

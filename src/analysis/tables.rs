@@ -78,10 +78,21 @@ pub struct CompressionRow {
     /// last state.
     #[serde(default)]
     pub release_inertial_number: f64,
+    /// Median separation inertial number of the releases at the checks since the last state
+    /// (the upper edge of its half-decade bin).
+    #[serde(default)]
+    pub release_inertial_number_p50: Option<f64>,
+    /// Its 99th percentile.
+    #[serde(default)]
+    pub release_inertial_number_p99: Option<f64>,
     /// Crushes since the last state of grains that touched (or were) a fragment whose release
     /// was unfinished.
     #[serde(default)]
     pub crushes_near_release: usize,
+    /// Geometric void ratio when the stage first reached its target stress: `void_ratio`
+    /// minus it is what the stage's crushing did at constant stress.
+    #[serde(default)]
+    pub void_ratio_at_target: Option<f64>,
     /// Size at 10 % passing, m (empty when below the finest sieve).
     pub d10_m: Option<f64>,
     /// Size at 30 % passing, m.
@@ -104,6 +115,10 @@ pub struct CompressionRow {
     pub fractal_fit_low_m: Option<f64>,
     /// Upper end of the fractal fit, m.
     pub fractal_fit_high_m: Option<f64>,
+    /// Coefficient of determination of the fractal fit (below 0.95, or `D < 0`: not fractal
+    /// yet).
+    #[serde(default)]
+    pub fractal_fit_r_squared: Option<f64>,
 }
 
 /// One row of `grading.csv`: mass percent passing at one sieve of one recorded state.

@@ -347,7 +347,7 @@ fn multiple_overlaps(
     for a in 0..n {
         for (x, &b) in neighbours[a].iter().enumerate() {
             for &c in &neighbours[a][x + 1..] {
-                if !(b > a && c > a) || !neighbours[b].contains(&c) {
+                if !(b > a && c > a && neighbours[b].contains(&c)) {
                     continue;
                 }
                 let t = [a, b, c];

@@ -60,7 +60,7 @@ pub fn spread_into_voids(frags: &[Fragment], x: DVec3, obstacles: &[Obstacle]) -
             }
         }
     }
-    if axis == DVec3::ZERO || !(touch > 1.0) {
+    if axis == DVec3::ZERO || touch.is_nan() || touch <= 1.0 {
         return frags.to_vec();
     }
     let golden = PI * (3.0 - 5f64.sqrt());

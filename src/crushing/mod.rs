@@ -75,6 +75,13 @@ pub struct CrushingParameters {
     /// separation `I_sep = v_rel √(ρ_inertial/σ_v)`: each reference overlap falls by
     /// `I_sep √(σ_v/ρ_inertial) Δt` per step (dimensionless).
     pub release_inertial_number: f64,
+    /// A release may push at first with this multiple of the assembly's mean normal contact
+    /// force (0 = no cap); the multiple doubles every `release_cap_doubling_steps` of the
+    /// release's age, so that a release held by its neighbours waits for them to give way
+    /// instead of building a force that throws them, and still ends.
+    pub release_force_ratio: f64,
+    /// Steps of a release's age over which its force cap doubles.
+    pub release_cap_doubling_steps: usize,
     /// Diameter-index bins.
     pub bins: DiameterBins,
     /// Fewest grains for a bin's own `p(f)`.
@@ -174,6 +181,60 @@ pub struct ReleaseLedger {
     /// Largest separation inertial number `v_rel √(ρ_inertial/σ_v)` of an unfinished release
     /// at a check.
     pub max_inertial_number: f64,
+    /// The separation inertial numbers of the releases at the checks, counted in
+    /// [`RELEASE_BINS`] bins of a half-decade from 1e-6 (the first bin takes all below, the
+    /// last all above): one count per release per check.
+    pub inertial_number_counts: [u64; RELEASE_BINS],
+}
+
+/// Bins of [`ReleaseLedger::inertial_number_counts`]: half-decades from 1e-6 to 10.
+pub const RELEASE_BINS: usize = 14;
+
+impl ReleaseLedger {
+    /// Counts a release's separation inertial number `i` at a check.
+    fn count(&mut self, i: f64) {
+        let bin = ((i.log10() + 6.0) * 2.0).floor();
+        let bin = if bin.is_nan() {
+            0.0
+        } else {
+            bin.clamp(0.0, (RELEASE_BINS - 1) as f64)
+        };
+        self.inertial_number_counts[bin as usize] += 1;
+    }
+
+    /// The separation inertial number below which a fraction `q` of the counts lie (the upper
+    /// edge of the bin that holds the quantile); `None` without counts.
+    pub fn inertial_number_quantile(&self, q: f64) -> Option<f64> {
+        let total: u64 = self.inertial_number_counts.iter().sum();
+        if total == 0 {
+            return None;
+        }
+        let mut seen = 0;
+        for (b, &n) in self.inertial_number_counts.iter().enumerate() {
+            seen += n;
+            if seen as f64 >= q * total as f64 {
+                return Some(10f64.powf((b as f64 + 1.0) / 2.0 - 6.0));
+            }
+        }
+        Some(f64::INFINITY)
+    }
+
+    /// Adds `o` to this ledger (maxima taken, counts summed).
+    pub fn add(&mut self, o: &ReleaseLedger) {
+        self.events += o.events;
+        self.events_near_release += o.events_near_release;
+        self.volume_m3 += o.volume_m3;
+        self.sigma_dv_j += o.sigma_dv_j;
+        self.peak_speed_m_s = self.peak_speed_m_s.max(o.peak_speed_m_s);
+        self.max_inertial_number = self.max_inertial_number.max(o.max_inertial_number);
+        for (a, b) in self
+            .inertial_number_counts
+            .iter_mut()
+            .zip(o.inertial_number_counts)
+        {
+            *a += b;
+        }
+    }
 }
 
 /// Per-bin sums since the last recorded state.
@@ -209,6 +270,8 @@ pub struct Crusher {
     pub tally: Vec<BinTally>,
     /// The releases since the last recorded state.
     pub release: ReleaseLedger,
+    /// The step at which each unfinished release began, by its pair's ids (smaller first).
+    release_births: BTreeMap<(u64, u64), u64>,
     /// Bin of every grain with contacts at the last recorded state.
     previous_bins: BTreeMap<u64, usize>,
     /// Events at the last recorded state.
@@ -273,6 +336,7 @@ impl Crusher {
             max_check_energy_j: 0.0,
             tally: vec![BinTally::default(); n_bins],
             release: ReleaseLedger::default(),
+            release_births: BTreeMap::new(),
             previous_bins: BTreeMap::new(),
             events_at_record: 0,
             params,
@@ -494,14 +558,18 @@ impl Crusher {
             });
         }
         added.apply_density_scaling(prm.scaling.0, 0.5 * prm.scaling.1, prm.density);
+        let mean_force = w.last.pairs.force_sum_n / w.last.pairs.touching.max(1) as f64;
         let seeds = release_seeds(
             w,
             parents,
             &broods,
             &added,
-            sigma_v,
-            prm.release_inertial_number,
+            release_speed(prm.release_inertial_number, sigma_v),
+            self.release_cap(0) * mean_force,
         );
+        for (key, _) in &seeds {
+            self.release_births.insert(*key, w.step);
+        }
         // Fragments' kinetic energy (inertial masses) completes each event's change.
         let mut a = 0;
         for e in &mut events {
@@ -545,8 +613,10 @@ impl Crusher {
     pub fn pace_releases(&mut self, w: &mut World, sigma_v: f64) -> Vec<u64> {
         let p = &w.particles;
         let speed = release_speed(self.params.release_inertial_number, sigma_v);
+        let mean_force = w.last.pairs.force_sum_n / w.last.pairs.touching.max(1) as f64;
         let mut grains = Vec::new();
         let mut paces = Vec::new();
+        let mut births = BTreeMap::new();
         for pair in w.contacts.releasing() {
             let (a, b) = (w.contacts.i[pair] as usize, w.contacts.j[pair] as usize);
             let n = (p.pos[a] - p.pos[b]).normalize_or_zero();
@@ -557,16 +627,30 @@ impl Crusher {
                 .peak_speed_m_s
                 .max(p.vel[a].length())
                 .max(p.vel[b].length());
+            let key = (p.id[a].min(p.id[b]), p.id[a].max(p.id[b]));
+            let born = self.release_births.get(&key).copied().unwrap_or(w.step);
+            births.insert(key, born);
             if sigma_v > 0.0 {
-                l.max_inertial_number = l.max_inertial_number.max(v_rel * (rho / sigma_v).sqrt());
-                paces.push((pair, speed(rho) * w.solver.dt));
+                let i_sep = v_rel * (rho / sigma_v).sqrt();
+                l.max_inertial_number = l.max_inertial_number.max(i_sep);
+                l.count(i_sep);
+                let cap = self.release_cap(w.step - born) * mean_force;
+                paces.push((pair, speed(rho) * w.solver.dt, cap));
             }
             grains.extend([a, b]);
         }
-        w.contacts.set_release_steps(&paces);
+        self.release_births = births;
+        w.contacts.set_release_paces(&paces);
         grains.sort_unstable();
         grains.dedup();
         grains.into_iter().map(|k| w.particles.id[k]).collect()
+    }
+
+    /// The force cap of a release `age` steps old, as a multiple of the mean contact force
+    /// (0 = none).
+    fn release_cap(&self, age: u64) -> f64 {
+        let doubling = self.params.release_cap_doubling_steps.max(1) as f64;
+        self.params.release_force_ratio * (age as f64 / doubling).exp2()
     }
 
     /// The releases since the last call (the last recorded state); starts the next period.
@@ -760,18 +844,17 @@ fn inertial_density(p: &ParticleSet, k: usize) -> f64 {
 /// fragment with its siblings, and with the bodies its parent was still being separated from
 /// (a surviving neighbour, or the fragments of a neighbour that crushed with it), starts at
 /// zero force. Every other neighbour overlaps a fragment no more than it overlapped the
-/// parent, so those contacts start plain. Each release falls at the pace
-/// `I_sep √(σ_v/ρ) Δt` per step, `ρ` the larger inertial density of the pair.
+/// parent, so those contacts start plain. Each release falls at `speed(ρ) Δt` per step, `ρ`
+/// the larger inertial density of the pair, under the force cap `force_cap_n` (N).
 fn release_seeds(
     w: &World,
     parents: &[(usize, usize)],
     broods: &HashMap<usize, std::ops::Range<usize>>,
     added: &ParticleSet,
-    sigma_v: f64,
-    release_inertial_number: f64,
+    speed: impl Fn(f64) -> f64,
+    force_cap_n: f64,
 ) -> Vec<((u64, u64), ContactHistory)> {
     let p = &w.particles;
-    let speed = release_speed(release_inertial_number, sigma_v);
     let fragment = |a: usize| {
         (
             added.id[a],
@@ -788,6 +871,7 @@ fn release_seeds(
             let history = ContactHistory {
                 delta_ref: overlap,
                 delta_ref_step: step,
+                force_cap_n,
                 ..Default::default()
             };
             seeds.push(((x.0.min(y.0), x.0.max(y.0)), history));

@@ -14,8 +14,9 @@ use std::path::{Path, PathBuf};
 /// First bytes of every checkpoint.
 pub const MAGIC: &[u8; 8] = b"GRNBRKCP";
 /// Format version; a different one is refused (8: the cursor holds the servo's adaptive
-/// state; 10: the pair list counts its tests of particles past half the skin).
-pub const FORMAT_VERSION: u32 = 10;
+/// state; 10: the pair list counts its tests of particles past half the skin; 11: releases
+/// without a force cap, the geometric solid and the releases' ledger in the records).
+pub const FORMAT_VERSION: u32 = 11;
 /// The checkpoint of a run folder.
 pub const FILE: &str = "checkpoint.bin";
 /// The previous checkpoint, kept until a new one is complete.

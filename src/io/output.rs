@@ -263,7 +263,10 @@ impl RunOutput {
             release_work_j: rec.energy.release_j - previous_release_j,
             release_peak_speed_m_s: rec.release.peak_speed_m_s,
             release_inertial_number: rec.release.max_inertial_number,
+            release_inertial_number_p50: rec.release.inertial_number_quantile(0.5),
+            release_inertial_number_p99: rec.release.inertial_number_quantile(0.99),
             crushes_near_release: rec.release.events_near_release,
+            void_ratio_at_target: rec.void_ratio_at_target,
             ..Default::default()
         });
         derive_compression_columns(

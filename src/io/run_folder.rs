@@ -345,10 +345,21 @@ fn run_report(
             (
                 "fractal dimension at the largest stress".into(),
                 format!(
-                    "{} (fit {}–{} mm)",
+                    "{}{} (fit {}–{} mm, r² {})",
+                    if peak.is_some_and(|r| {
+                        crate::analysis::breakage::is_fractal(
+                            r.fractal_dimension,
+                            r.fractal_fit_r_squared,
+                        )
+                    }) {
+                        ""
+                    } else {
+                        "not fractal yet: "
+                    },
                     num(peak.and_then(|r| r.fractal_dimension)),
                     mm(peak.and_then(|r| r.fractal_fit_low_m)),
-                    mm(peak.and_then(|r| r.fractal_fit_high_m))
+                    mm(peak.and_then(|r| r.fractal_fit_high_m)),
+                    num(peak.and_then(|r| r.fractal_fit_r_squared))
                 ),
             ),
             ("wall time (s)".into(), num(g("wall_seconds"))),

@@ -203,7 +203,7 @@ pub struct StageSeconds {
 }
 
 /// Crushing settings and counts.
-#[derive(Clone, Copy, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize)]
 pub struct CrushingSummary {
     /// Criterion.
     pub criterion: Criterion,
@@ -217,6 +217,13 @@ pub struct CrushingSummary {
     pub release_inertial_number: f64,
     /// Largest separation inertial number measured in a release.
     pub release_max_inertial_number: f64,
+    /// Median separation inertial number of the releases at the checks (upper edge of its
+    /// half-decade bin).
+    pub release_inertial_number_p50: Option<f64>,
+    /// Its 99th percentile.
+    pub release_inertial_number_p99: Option<f64>,
+    /// Fraction of the releases' checks above 1e-3, the quasi-static goal.
+    pub release_fraction_above_goal: f64,
     /// Fastest particle measured in a release, m/s.
     pub release_peak_speed_m_s: f64,
     /// Crushes of grains that touched (or were) a fragment in an unfinished release.
@@ -241,6 +248,14 @@ impl RunSummary {
         let tm = w.timers;
         let last = recs.last();
         let d: Vec<f64> = w.particles.radius.iter().map(|r| 2.0 * r).collect();
+        let mut releases = crate::crushing::ReleaseLedger::default();
+        for r in recs {
+            releases.add(&r.release);
+        }
+        let counts = releases.inertial_number_counts;
+        let total: u64 = counts.iter().sum();
+        // Bins 0..6 are below 1e-3 (half-decades from 1e-6).
+        let above: u64 = counts[6..].iter().sum();
         RunSummary {
             schema_version: SCHEMA_VERSION,
             version: env!("CARGO_PKG_VERSION"),
@@ -323,15 +338,12 @@ impl RunSummary {
                 pattern: c.crushing.pattern,
                 checks: t.crusher.checks,
                 release_inertial_number: c.crushing.release_inertial_number,
-                release_max_inertial_number: recs
-                    .iter()
-                    .map(|r| r.release.max_inertial_number)
-                    .fold(0.0, f64::max),
-                release_peak_speed_m_s: recs
-                    .iter()
-                    .map(|r| r.release.peak_speed_m_s)
-                    .fold(0.0, f64::max),
-                crushes_near_release: recs.iter().map(|r| r.release.events_near_release).sum(),
+                release_max_inertial_number: releases.max_inertial_number,
+                release_inertial_number_p50: releases.inertial_number_quantile(0.5),
+                release_inertial_number_p99: releases.inertial_number_quantile(0.99),
+                release_fraction_above_goal: above as f64 / total.max(1) as f64,
+                release_peak_speed_m_s: releases.peak_speed_m_s,
+                crushes_near_release: releases.events_near_release,
             },
             n_crush_events: t.crusher.events.len(),
             n_original_grains_crushed: t

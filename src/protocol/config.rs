@@ -311,7 +311,7 @@ impl Default for SolverConfig {
             servo_gain: 0.01,
             servo_max_boost: 1.0,
             check_interval: 100,
-            max_steps_per_stage: 400_000,
+            max_steps_per_stage: 10_000_000,
             max_overlap_ratio: 0.5,
             stability_limit: 0.8,
             skin_fraction: 0.1,
@@ -365,6 +365,12 @@ pub struct CrushingConfig {
     /// separation, `I_sep = v_rel √(ρ_inertial/σ_v)` (dimensionless): the fragments push their
     /// neighbours aside at `v_rel = I_sep √(σ_v/ρ_inertial)`.
     pub release_inertial_number: f64,
+    /// The force a release may build at first, as a multiple of the assembly's mean normal
+    /// contact force (0 = no cap); it doubles every `release_cap_doubling_steps` of the
+    /// release's age, so a held release waits for its neighbours to give way and still ends.
+    pub release_force_ratio: f64,
+    /// Steps of a release's age over which its force cap doubles.
+    pub release_cap_doubling_steps: usize,
     /// Diameter-index bins per factor of two.
     pub bins_per_octave: usize,
     /// Lower edge of the first bin, in `I_d`.
@@ -398,6 +404,8 @@ impl Default for CrushingConfig {
             max_per_check: 50,
             max_fraction_per_check: 0.0,
             release_inertial_number: 1e-3,
+            release_force_ratio: 2.0,
+            release_cap_doubling_steps: 20_000,
             bins_per_octave: 2,
             lowest_diameter_index: 0.0625,
             n_bins: 12,
@@ -549,8 +557,9 @@ const REMOVED_KEYS: [(&str, &str, &str); 2] = [
     (
         "crushing",
         "sibling_force_cap",
-        "removed: a release no longer waits at a force cap (it hid the fragments' volume); \
-         it always ends, at the pace of crushing.release_inertial_number (docs/crushing.md)",
+        "removed: a release no longer holds at a fixed force cap (that hid the fragments' \
+         volume); it always ends, at the pace of crushing.release_inertial_number, under a cap \
+         that grows with its age (crushing.release_force_ratio, docs/crushing.md)",
     ),
     (
         "crushing",
@@ -808,6 +817,20 @@ impl Config {
                 "0 (no grid) or 1 <= value <= 1000 (default 50)",
             ));
         }
+        if !(k.release_force_ratio >= 0.0 && k.release_force_ratio.is_finite()) {
+            return Err(bad(
+                "crushing.release_force_ratio",
+                k.release_force_ratio,
+                "a multiple of the mean contact force >= 0 (0 = no cap)",
+            ));
+        }
+        if k.release_cap_doubling_steps == 0 {
+            return Err(bad(
+                "crushing.release_cap_doubling_steps",
+                0,
+                "an integer >= 1",
+            ));
+        }
         if !(k.release_inertial_number >= 1e-6 && k.release_inertial_number <= 0.1) {
             return Err(bad(
                 "crushing.release_inertial_number",
@@ -991,6 +1014,75 @@ mod tests {
         let back = Config::from_toml(&c.to_toml(), "x", Path::new(".")).unwrap();
         c.crushing.size_exponent = Some(3.0 / 3.3);
         assert_eq!(c, back);
+    }
+
+    /// Every `(section, key)` of a TOML table, sections dotted.
+    fn keys(table: &toml::Table, prefix: &str, out: &mut Vec<String>) {
+        for (k, v) in table {
+            let name = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            match v {
+                toml::Value::Table(t) => keys(t, &name, out),
+                _ => out.push(name),
+            }
+        }
+    }
+
+    #[test]
+    fn the_example_shows_every_key() {
+        // The keys of the resolved default, every one filled in...
+        let resolved: toml::Table = Config::default().to_toml().parse().unwrap();
+        let mut wanted = Vec::new();
+        keys(&resolved, "", &mut wanted);
+        // ... and those the example writes, set or commented out (`# key = value`).
+        let mut shown = Vec::new();
+        let mut section = String::new();
+        for line in EXAMPLE_CONFIG.lines() {
+            let line = line.trim();
+            if let Some(s) = line.strip_prefix('[') {
+                section = s.split(']').next().unwrap().to_string();
+            } else if let Some((k, _)) = line.trim_start_matches("# ").split_once(" =") {
+                let k = k.trim();
+                if !k.is_empty() && k.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+                    shown.push(format!("{section}.{k}"));
+                }
+            }
+        }
+        let missing: Vec<&String> = wanted.iter().filter(|k| !shown.contains(k)).collect();
+        assert!(wanted.len() > 60, "{wanted:?}");
+        assert!(missing.is_empty(), "grainbreak example lacks {missing:?}");
+        // The optional keys the resolved default leaves out are shown commented.
+        for k in [
+            "analysis.prediction.sigma_range_pa",
+            "analysis.prediction.cascade_depth",
+        ] {
+            assert!(shown.contains(&k.to_string()), "{k}");
+        }
+    }
+
+    #[test]
+    fn removed_keys_are_refused_naming_what_replaced_them() {
+        let e = err("[crushing]\nsibling_force_cap = 0.1\n");
+        assert!(
+            e.contains("crushing.sibling_force_cap = 0.1")
+                && e.contains("removed")
+                && e.contains("crushing.release_inertial_number"),
+            "{e}"
+        );
+        let e = err("[crushing]\nsibling_decay_steps = 20000\n");
+        assert!(
+            e.contains("crushing.sibling_decay_steps")
+                && e.contains("crushing.release_inertial_number"),
+            "{e}"
+        );
+        assert!(
+            err("[crushing]\nrelease_inertial_number = 0.5\n")
+                .contains("crushing.release_inertial_number = 0.5: 1e-6 <= value <= 0.1")
+        );
+        assert!(err("[crushing]\nplacement = \"inside\"\n").contains("unknown variant `inside`"));
     }
 
     fn err(text: &str) -> String {

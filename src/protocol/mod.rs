@@ -72,6 +72,9 @@ pub struct Record {
     pub volume: VolumeState,
     /// What the fragments' releases did since the last record.
     pub release: ReleaseLedger,
+    /// The geometric void ratio when the stage first reached its target stress (the seating
+    /// record has none).
+    pub void_ratio_at_target: Option<f64>,
 }
 
 impl Record {
@@ -122,6 +125,8 @@ pub struct Cursor {
     pub stage_time: f64,
     /// The servo's adaptive state at `steps`.
     pub servo: ServoState,
+    /// The geometric void ratio when the stage first reached its target stress, if it has.
+    pub void_ratio_at_target: Option<f64>,
 }
 
 impl Cursor {
@@ -133,6 +138,7 @@ impl Cursor {
             stage_height: top_height(w),
             stage_time: w.time,
             servo: ServoState::default(),
+            void_ratio_at_target: None,
         }
     }
 
@@ -245,6 +251,8 @@ pub fn crushing_parameters(
         max_per_check: k.max_per_check,
         max_fraction_per_check: k.max_fraction_per_check,
         release_inertial_number: k.release_inertial_number,
+        release_force_ratio: k.release_force_ratio,
+        release_cap_doubling_steps: k.release_cap_doubling_steps,
         bins: DiameterBins {
             lowest: k.lowest_diameter_index,
             per_octave: k.bins_per_octave,
@@ -563,6 +571,7 @@ impl OedometerTest {
         Record {
             volume: VolumeState::measure(&self.world, &self.cell, &families, lost_m3),
             release: self.crusher.take_release_ledger(),
+            void_ratio_at_target: None,
             stage,
             target_pa: self.targets[stage],
             step: self.world.step,
@@ -630,6 +639,7 @@ impl OedometerTest {
                     StageResume {
                         steps: cursor.steps,
                         servo: cursor.servo,
+                        void_ratio_at_target: cursor.void_ratio_at_target,
                         pause: &mut pause,
                     },
                 )?
@@ -637,6 +647,7 @@ impl OedometerTest {
             if end.paused {
                 cursor.steps = end.steps;
                 cursor.servo = end.servo;
+                cursor.void_ratio_at_target = end.void_ratio_at_target;
                 self.observe(obs, None, &cursor)?;
                 if obs.stop_requested() {
                     return Err(StageError::Stopped(STOPPED.into()).into());
@@ -647,7 +658,8 @@ impl OedometerTest {
             let rate = (top_height(&self.world) - h0).abs()
                 / h0
                 / (self.world.time - cursor.stage_time).max(f64::MIN_POSITIVE);
-            let rec = self.make_record(stage, rate);
+            let mut rec = self.make_record(stage, rate);
+            rec.void_ratio_at_target = end.void_ratio_at_target;
             let t0 = Instant::now();
             self.last_statistics = self
                 .crusher

@@ -436,6 +436,8 @@ pub struct StageResume<'a> {
     pub steps: usize,
     /// The servo's state at that step.
     pub servo: ServoState,
+    /// The geometric void ratio when the stage first reached its target stress, if it has.
+    pub void_ratio_at_target: Option<f64>,
     /// Asked after every equilibrium check that did not end the stage; `true` returns from
     /// the stage with `paused` set, in a state from which calling again with the returned
     /// `steps` continues exactly as if it had not stopped.
@@ -448,6 +450,7 @@ impl StageResume<'_> {
         StageResume {
             steps: 0,
             servo: ServoState::default(),
+            void_ratio_at_target: None,
             pause,
         }
     }
@@ -460,6 +463,9 @@ pub struct StageEnd {
     pub steps: usize,
     /// The servo's state then.
     pub servo: ServoState,
+    /// The geometric void ratio when the stage first reached its target stress (the change
+    /// from there to its end is what crushing did at constant stress).
+    pub void_ratio_at_target: Option<f64>,
     /// Paused (not finished).
     pub paused: bool,
 }
@@ -524,6 +530,7 @@ pub fn run_stage(
     let dt = w.solver.dt;
     let mut steps = resume.steps;
     let mut servo = resume.servo;
+    let mut at_target = resume.void_ratio_at_target;
     // Whether the platen's velocity changed sign since the last check; a pause comes right
     // after a check, so it need not be kept.
     let mut turned = false;
@@ -579,6 +586,12 @@ pub fn run_stage(
             .map_err(StageError::Stopped)?;
             let error = (target_pa - state.sigma_top_pa) / target_pa;
             let ok_stress = error.abs() < ctl.stress_tolerance;
+            if ok_stress && at_target.is_none() {
+                // Lost fines are the solid the spheres no longer hold.
+                let lost = (solid_volume - w.particles.solid_volume()).max(0.0);
+                let none = vec![u64::MAX; w.particles.len()];
+                at_target = Some(VolumeState::measure(w, cell, &none, lost).void_ratio());
+            }
             if ok_stress
                 && state.unbalanced_force_ratio < ctl.equilibrium_tolerance
                 && unfinished.is_empty()
@@ -588,6 +601,7 @@ pub fn run_stage(
                 return Ok(StageEnd {
                     steps,
                     servo,
+                    void_ratio_at_target: at_target,
                     paused: false,
                 });
             }
@@ -597,6 +611,7 @@ pub fn run_stage(
                 return Ok(StageEnd {
                     steps,
                     servo,
+                    void_ratio_at_target: at_target,
                     paused: true,
                 });
             }

@@ -4,7 +4,7 @@
 use grainbreak::analysis::stress::particle_stress_states;
 use grainbreak::analysis::weibull::fit_weibull;
 use grainbreak::crushing::criterion::{CheckedGrain, Criterion, HazardGrid, decide};
-use grainbreak::crushing::fragments::FragmentPattern;
+use grainbreak::crushing::fragments::{FragmentPattern, Placement};
 use grainbreak::crushing::strength::WeibullStrength;
 use grainbreak::crushing::tensile::{TensileMeasure, tensile_stress};
 use grainbreak::crushing::{Crusher, CrushingParameters, DiameterBins};
@@ -132,14 +132,16 @@ fn weak_params(pattern: FragmentPattern) -> CrushingParameters {
         criterion: Criterion::WeibullStrength,
         measure: TensileMeasure::MaxContactForce,
         pattern,
+        placement: Placement::Envelope,
         strength: WeibullStrength {
             sigma_ref_pa: 1.0,
             ..silica(1e-4)
         },
         max_per_check: 100,
         max_fraction_per_check: 0.0,
-        sibling_decay_steps: 1000,
-        sibling_force_cap: 0.1,
+        release_inertial_number: 1e-3,
+        release_force_ratio: 2.0,
+        release_cap_doubling_steps: 20_000,
         bins: DiameterBins {
             lowest: 0.0625,
             per_octave: 2,
@@ -455,7 +457,8 @@ fn crushing_run_is_identical_on_one_and_two_threads() {
     c.sample.initial_void_ratio = 0.75;
     c.sample.preparation_attempts = 1;
     c.crushing.sigma_ref_pa = 8e6;
-    c.crushing.sibling_decay_steps = 2000;
+    // A fast release: this test is about determinism, not quasi-statics.
+    c.crushing.release_inertial_number = 0.02;
     // Not a multiple of the equilibrium checks' interval: between those, the pair stages keep
     // only the per-particle sums, and the crushing checks in between must still read the
     // per-pair results of their own step (stress asserts that they are not stale).
@@ -483,4 +486,116 @@ fn crushing_run_is_identical_on_one_and_two_threads() {
     assert!(a.1 == b.1, "crushing events differ between 1 and 2 threads");
     assert!(a.2 == b.2, "records differ");
     assert!(a.0 == b.0, "final positions differ");
+}
+
+/// SCIENCE.md §5 and §7 check 12, in small: a crushing run whose fragments make room. At
+/// every recorded state the hidden volume is below 0.5 % of the solid and the reported void
+/// ratio is within 0.01 of a Monte-Carlo estimate of the union of the spheres in the cell
+/// (written here, sharing nothing with the engine's union routine); the mass-conserving
+/// pattern declares no loss, and every release has ended.
+#[test]
+fn fragments_make_room_and_the_void_ratio_is_the_geometric_one() {
+    use grainbreak::analysis::grading::GradingCurve;
+    use grainbreak::protocol::config::Config;
+    use grainbreak::protocol::{Observer, OedometerTest, Record};
+    use rand::{RngExt, SeedableRng};
+
+    /// Void ratio of the union of the spheres inside the cell by Monte-Carlo, and its
+    /// standard error.
+    fn monte_carlo_void_ratio(t: &OedometerTest, points: usize) -> (f64, f64) {
+        let p = &t.world.particles;
+        let (r_cell, top) = (
+            t.cell.radius_m,
+            grainbreak::protocol::oedometer::top_height(&t.world),
+        );
+        // The spheres by cells of the largest diameter: a point meets only those of its own
+        // cell and the 26 around it.
+        let size = 2.0 * p.radius.iter().cloned().fold(0.0, f64::max);
+        let cell = |x: DVec3| (x / size).floor().as_ivec3();
+        let mut cells: std::collections::HashMap<_, Vec<usize>> = Default::default();
+        for k in 0..p.len() {
+            cells.entry(cell(p.pos[k])).or_default().push(k);
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut hit = 0usize;
+        for _ in 0..points {
+            let x = loop {
+                let x = DVec3::new(
+                    rng.random_range(-r_cell..r_cell),
+                    rng.random_range(-r_cell..r_cell),
+                    rng.random_range(0.0..top),
+                );
+                if x.x * x.x + x.y * x.y <= r_cell * r_cell {
+                    break x;
+                }
+            };
+            let c = cell(x);
+            let covered = (-1..=1).any(|i| {
+                (-1..=1).any(|j| {
+                    (-1..=1).any(|l| {
+                        cells
+                            .get(&(c + glam::IVec3::new(i, j, l)))
+                            .is_some_and(|list| {
+                                list.iter()
+                                    .any(|&k| (p.pos[k] - x).length_squared() < p.radius[k].powi(2))
+                            })
+                    })
+                })
+            });
+            hit += covered as usize;
+        }
+        let phi = hit as f64 / points as f64;
+        let se = (phi * (1.0 - phi) / points as f64).sqrt();
+        (1.0 / phi - 1.0, se / (phi * phi))
+    }
+
+    struct Check(Vec<(Record, f64, f64)>);
+    impl Observer for Check {
+        fn record(&mut self, t: &OedometerTest, rec: &Record) -> anyhow::Result<()> {
+            let (e, se) = monte_carlo_void_ratio(t, 200_000);
+            self.0.push((*rec, e, se));
+            Ok(())
+        }
+    }
+
+    let mut c = Config::default();
+    c.sample.n_particles = 150;
+    c.sample.initial_void_ratio = 0.75;
+    c.sample.preparation_attempts = 1;
+    c.crushing.sigma_ref_pa = 8e6;
+    // Twenty times the default pace, to keep the test short; the bounds are the same.
+    c.crushing.release_inertial_number = 0.02;
+    c.loading.stages_pa = vec![1e5, 1.5e6, 3e6];
+    let g = GradingCurve::uniform(c.sample.grading.d_min_m, c.sample.grading.d_max_m);
+    let mut t = OedometerTest::prepare(&c, &g, None, &mut |_| Ok(())).unwrap();
+    let mut obs = Check(Vec::new());
+    t.run(&mut obs).unwrap();
+    assert!(
+        t.crusher.events.len() > 20,
+        "{} events",
+        t.crusher.events.len()
+    );
+    assert_eq!(t.crusher.mass_lost_kg, 0.0);
+    assert!(t.world.contacts.releasing().next().is_none());
+    for (rec, e_mc, se) in &obs.0 {
+        let hidden = rec.volume.hidden_fraction();
+        println!(
+            "stage {}: {} particles, e {:.4} (nominal {:.4}), Monte-Carlo {e_mc:.4} ± {se:.4}, hidden {hidden:.2e}",
+            rec.stage,
+            rec.n_particles,
+            rec.void_ratio(),
+            rec.volume.void_ratio_nominal()
+        );
+        assert!(hidden < 0.005, "stage {}: hidden {hidden}", rec.stage);
+        assert!(*se < 0.004, "{se}");
+        assert!(
+            (rec.void_ratio() - e_mc).abs() < 0.01,
+            "stage {}",
+            rec.stage
+        );
+    }
+    // Crushing happened while the records were taken, and the fragments' room was paid for.
+    let last = &obs.0.last().unwrap().0;
+    assert!(last.n_particles > 150);
+    assert!(obs.0.iter().map(|r| r.0.release.volume_m3).sum::<f64>() > 0.0);
 }

@@ -88,7 +88,7 @@ fn record_bits(recs: &[Record]) -> Vec<u64> {
         .flat_map(|r| {
             [
                 r.state.sigma_v_pa,
-                r.state.void_ratio,
+                r.void_ratio(),
                 r.energy.residual_j,
                 r.state.k0,
             ]

@@ -76,7 +76,8 @@ fn k0_on_unloading_and_with_friction_and_energy_budget() {
         let unloading = recs[4].state.k0;
         println!(
             "mu {mu}: K0 loading (4 MPa) {loading:.3}, unloading (0.25 MPa) {unloading:.3}, e {:.4} -> {:.4}",
-            recs[0].state.void_ratio, recs[2].state.void_ratio
+            recs[0].void_ratio(),
+            recs[2].void_ratio()
         );
         assert!(
             unloading > loading,
@@ -213,14 +214,14 @@ fn servo_boost_reaches_the_same_states_in_fewer_steps() {
         println!(
             "{:.2e} Pa: e {:.5} / {:.5}, K0 {:.4} / {:.4}, I {:.1e} / {:.1e}",
             a.target_pa,
-            a.state.void_ratio,
-            b.state.void_ratio,
+            a.void_ratio(),
+            b.void_ratio(),
             a.state.k0,
             b.state.k0,
             a.inertial_number,
             b.inertial_number
         );
-        assert!((a.state.void_ratio - b.state.void_ratio).abs() < 1e-3);
+        assert!((a.void_ratio() - b.void_ratio()).abs() < 1e-3);
         assert!((a.state.k0 - b.state.k0).abs() < 0.03 * a.state.k0);
         assert!(b.inertial_number <= 1e-3 * 1.01, "{}", b.inertial_number);
     }

@@ -933,7 +933,8 @@ fn pairs_body<const REF: bool>(
             for (l, (r, h)) in decayed.iter().enumerate().take(block.len()) {
                 if b.valid[l] {
                     let e = &mut ch.references[*r];
-                    (e.delta_ref, e.delta_ref_step) = (h.delta_ref, h.delta_ref_step);
+                    (e.delta_ref, e.delta_ref_step, e.force_cap_n) =
+                        (h.delta_ref, h.delta_ref_step, h.force_cap_n);
                 }
             }
         }
@@ -981,6 +982,7 @@ fn decay_references(
         let mut h = ContactHistory {
             delta_ref: e.delta_ref,
             delta_ref_step: e.delta_ref_step,
+            force_cap_n: e.force_cap_n,
             ..Default::default()
         };
         // The overlap and effective radius as `pair_force` and `evaluate` compute them.
@@ -1429,6 +1431,7 @@ mod tests {
                     pair: k as u32,
                     delta_ref,
                     delta_ref_step: delta_ref * [1e-3, 0.3, 1.0, 1e-6][k % 4],
+                    force_cap_n: [0.0, 1e-3, 30.0][k % 3],
                 }
             })
             .collect();
@@ -1468,22 +1471,24 @@ mod tests {
                 ..Default::default()
             }
         );
-        let (mut ended, mut ran, mut inside) = (0, 0, 0);
+        let (mut ended, mut ran, mut waited, mut held, mut inside) = (0, 0, 0, 0, 0);
         for (k, (a, b)) in refs0
             .iter()
             .zip(refs)
             .enumerate()
             .filter(|&(k, _)| k != gone)
         {
-            assert_eq!(b.delta_ref, (a.delta_ref - a.delta_ref_step).max(0.0));
+            let free = (a.delta_ref - a.delta_ref_step).max(0.0);
             ended += (b.delta_ref == 0.0) as usize;
-            ran += (b.delta_ref > 0.0) as usize;
+            ran += (b.delta_ref == free && free > 0.0) as usize;
+            waited += (b.delta_ref == a.delta_ref) as usize;
+            held += (b.delta_ref != a.delta_ref && b.delta_ref != free) as usize;
             inside += (overlap(k) <= b.delta_ref) as usize;
         }
         // Every branch of the decay and of the law was taken.
         assert!(
-            ended > 0 && ran > 0 && inside > 0,
-            "{ended} ended, {ran} ran, {inside} inside"
+            ended > 0 && ran > 0 && waited > 0 && held > 0 && inside > 0,
+            "{ended} ended, {ran} ran, {waited} waited, {held} held at the cap, {inside} inside"
         );
     }
 

@@ -18,6 +18,10 @@ pub struct ContactHistory {
     /// Decrease of `delta_ref` per step, m: the reference overlap falls linearly to zero, at
     /// the pace of the release (docs/crushing.md, "Fragments that make room").
     pub delta_ref_step: f64,
+    /// Largest elastic force the release may build now, N (0 = none): `delta_ref` waits while
+    /// falling would push harder. The crushing raises it with the release's age, so that every
+    /// release ends.
+    pub force_cap_n: f64,
     /// Tangential stiffness of the previous step, N/m (for the energy budget).
     pub tangential_stiffness: f64,
 }
@@ -64,6 +68,17 @@ pub struct ContactForce {
     pub stiffening_work: f64,
     /// Elastic energy released in this step by the decay of the reference overlap, J.
     pub reference_work: f64,
+}
+
+/// Effective overlap (m) at which the elastic normal force is `force` (N).
+#[inline]
+pub fn overlap_at_force(p: &PairParameters, r_eff: f64, force: f64) -> f64 {
+    match p.model {
+        ContactModel::HertzMindlin => {
+            (force / (4.0 / 3.0 * p.e_star * r_eff.sqrt())).powf(2.0 / 3.0)
+        }
+        ContactModel::Linear { kn, .. } => force / kn,
+    }
 }
 
 /// Elastic energy of the normal spring at effective overlap `delta` (m), J (0 when `delta ≤ 0`).
@@ -269,9 +284,9 @@ impl ContactLaw {
 
 /// Decays the reference overlap of `h` by one step, for a contact of geometric overlap
 /// `overlap` (m) and effective radius `r_eff` (m); returns the elastic energy released, J:
-/// `U(δ − δ_ref,new) − U(δ − δ_ref,old)`. The fall is linear and always ends: the fragments
-/// push their neighbours aside at the pace set at their birth. Fragments only, so kept out of
-/// line.
+/// `U(δ − δ_ref,new) − U(δ − δ_ref,old)`. The fall is linear, at the release's pace, but
+/// waits where it would build more than the release's force cap (its fragments are held by
+/// their neighbours). Fragments only, so kept out of line.
 #[inline(never)]
 pub(super) fn decay_reference_overlap(
     p: &PairParameters,
@@ -279,12 +294,21 @@ pub(super) fn decay_reference_overlap(
     r_eff: f64,
     h: &mut ContactHistory,
 ) -> f64 {
-    let new_ref = (h.delta_ref - h.delta_ref_step).max(0.0);
+    let mut new_ref = (h.delta_ref - h.delta_ref_step).max(0.0);
+    if h.force_cap_n > 0.0 {
+        new_ref = new_ref
+            .max(overlap - overlap_at_force(p, r_eff, h.force_cap_n))
+            .min(h.delta_ref);
+    }
+    if new_ref == h.delta_ref {
+        return 0.0;
+    }
     let work =
         normal_energy(p, r_eff, overlap - new_ref) - normal_energy(p, r_eff, overlap - h.delta_ref);
     h.delta_ref = new_ref;
     if new_ref == 0.0 {
         h.delta_ref_step = 0.0;
+        h.force_cap_n = 0.0;
     }
     work
 }
@@ -409,6 +433,25 @@ mod tests {
         assert_eq!((steps, h.delta_ref, h.delta_ref_step), (3, 0.0, 0.0));
         let u = |x: f64| normal_energy(&p, r_eff, x);
         assert!((released - (u(overlap) - u(overlap - 2.5e-6))).abs() < 1e-12 * u(overlap));
+        // Under a force cap it falls until the elastic force reaches the cap, then waits.
+        let cap = 1e-3;
+        let mut h = ContactHistory {
+            delta_ref: 2.5e-6,
+            delta_ref_step: 1e-7,
+            force_cap_n: cap,
+            ..Default::default()
+        };
+        for _ in 0..100 {
+            decay_reference_overlap(&p, overlap, r_eff, &mut h);
+        }
+        let held = overlap - overlap_at_force(&p, r_eff, cap);
+        assert!(held > 0.0 && (h.delta_ref - held).abs() < 1e-15, "{h:?}");
+        let f = contact_force(&p, &kin(overlap, DVec3::ZERO), &mut h.clone(), 0.0);
+        assert!((f.normal_force - cap).abs() < 1e-9 * cap, "{f:?}");
+        assert_eq!(decay_reference_overlap(&p, overlap, r_eff, &mut h), 0.0);
+        // Raised, it goes on.
+        h.force_cap_n = 1.0;
+        assert!(decay_reference_overlap(&p, overlap, r_eff, &mut h) > 0.0);
     }
 
     #[test]

@@ -341,6 +341,8 @@ pub struct Reference {
     pub delta_ref: f64,
     /// Decrease of `delta_ref` per step, m.
     pub delta_ref_step: f64,
+    /// Largest elastic force the release may build, N (0 = none).
+    pub force_cap_n: f64,
 }
 
 impl Reference {
@@ -400,6 +402,7 @@ fn assemble(
         rolling: rolling.copied().unwrap_or(DVec3::ZERO),
         delta_ref: r.delta_ref,
         delta_ref_step: r.delta_ref_step,
+        force_cap_n: r.force_cap_n,
         tangential_stiffness: spring.tangential_stiffness,
     }
 }
@@ -803,6 +806,7 @@ impl ContactSet {
                     pair: p as u32,
                     delta_ref: h.delta_ref,
                     delta_ref_step: h.delta_ref_step,
+                    force_cap_n: h.force_cap_n,
                 };
                 r.active().then_some(r)
             })
@@ -980,15 +984,17 @@ impl ContactSet {
             .map(|r| r.pair as usize)
     }
 
-    /// Sets the fall per step (m) of the reference overlaps of `paces`' pairs, `(pair, step)`
-    /// in pair order (as [`ContactSet::releasing`] gives them).
-    pub fn set_release_steps(&mut self, paces: &[(usize, f64)]) {
+    /// Sets the fall per step (m) and the force cap (N) of the reference overlaps of
+    /// `paces`' pairs, `(pair, step, cap)` in pair order (as [`ContactSet::releasing`] gives
+    /// them).
+    pub fn set_release_paces(&mut self, paces: &[(usize, f64, f64)]) {
         let mut r = 0;
-        for &(pair, step) in paces {
+        for &(pair, step, cap) in paces {
             while self.references[r].pair as usize != pair {
                 r += 1;
             }
             self.references[r].delta_ref_step = step;
+            self.references[r].force_cap_n = cap;
         }
     }
 
@@ -1513,7 +1519,8 @@ fn special_pairs(ch: &mut Chunk, special: &[u16], law: &ContactLaw, dt: f64, t: 
         }
         if let Some(r) = r {
             let e = &mut ch.references[r];
-            (e.delta_ref, e.delta_ref_step) = (h.delta_ref, h.delta_ref_step);
+            (e.delta_ref, e.delta_ref_step, e.force_cap_n) =
+                (h.delta_ref, h.delta_ref_step, h.force_cap_n);
         }
         ch.force[k] = f.force;
         ch.torque[2 * k] = ca.cross(f.force) + f.rolling_torque;
@@ -1719,6 +1726,7 @@ mod tests {
                         pair: k as u32,
                         delta_ref: 1e-6 * (x + 1.0),
                         delta_ref_step: 1e-8,
+                        force_cap_n: if k % 10 == 0 { 0.5 } else { 0.0 },
                     });
                 }
             }

@@ -289,6 +289,14 @@ fn continue_run(
         wall,
         result.as_ref().err(),
     );
+    if summary.volume.lost_fines_overfill {
+        eprintln!(
+            "warning: the volume declared lost as fines ({:.3e} m³), packed at a solid fraction of {}, is {:.2} times the voids of the skeleton: the run's void ratio counts solid that could not fit (summary.json, volume)",
+            summary.volume.lost_volume_m3,
+            crate::io::summary::FINES_SOLID_FRACTION,
+            summary.volume.lost_fines_to_voids
+        );
+    }
     crate::io::atomic::write_bytes_atomic(
         &dir.join("summary.json"),
         serde_json::to_string_pretty(&summary)

@@ -281,8 +281,27 @@ fn run_report(
                 num(first.map(|r| r.void_ratio)),
             ),
             (
-                "void ratio at the largest stress".into(),
-                num(peak.map(|r| r.void_ratio)),
+                "void ratio at the largest stress (geometric; nominal)".into(),
+                format!(
+                    "{}; {}",
+                    num(peak.map(|r| r.void_ratio)),
+                    num(peak.map(|r| r.void_ratio_nominal))
+                ),
+            ),
+            (
+                "hidden volume, largest of the records (% of the solid)".into(),
+                num(t
+                    .rows
+                    .iter()
+                    .map(|r| 100.0 * r.hidden_volume_fraction)
+                    .reduce(f64::max)),
+            ),
+            (
+                "lost fines at a solid fraction of 0.6 / voids of the skeleton".into(),
+                match summary.pointer("/volume/lost_fines_to_voids").and_then(|v| v.as_f64()) {
+                    Some(x) if x > 1.0 => format!("{} (over 1: the fines could not fit)", num(Some(x))),
+                    x => num(x),
+                },
             ),
             ("largest σ_v (MPa)".into(), mpa(peak.map(|r| r.sigma_v_pa))),
             (

@@ -420,6 +420,46 @@ fn run_report(
                 })
                 .collect(),
         },
+        Block::Heading("Making room: the solid and the releases per stage".into()),
+        Block::Paragraph(
+            "The void ratio is the geometric one (the union of the spheres in the cell); the nominal one counts overlaps twice. The releases of the fragments' birth overlaps open a volume ΔV against σ_v; their work goes into friction, damping and the platen (energy.csv). docs/crushing.md, \"Fragments that make room\".".into(),
+        ),
+        Block::Table {
+            header: [
+                "stage",
+                "e",
+                "e nominal",
+                "hidden (% of solid)",
+                "Δe at constant σ_v",
+                "ΔV opened (mm³)",
+                "Σ σ_v ΔV (J)",
+                "release work (J)",
+                "I_sep median",
+                "I_sep 99 %",
+                "crushes near a release",
+            ]
+            .map(String::from)
+            .to_vec(),
+            rows: t
+                .rows
+                .iter()
+                .map(|r| {
+                    vec![
+                        r.stage.to_string(),
+                        num(Some(r.void_ratio)),
+                        num(Some(r.void_ratio_nominal)),
+                        num(Some(100.0 * r.hidden_volume_fraction)),
+                        num(r.void_ratio_at_target.map(|e| r.void_ratio - e)),
+                        num(Some(r.release_volume_m3 * 1e9)),
+                        num(Some(r.release_sigma_dv_j)),
+                        num(Some(r.release_work_j)),
+                        num(r.release_inertial_number_p50),
+                        num(r.release_inertial_number_p99),
+                        r.crushes_near_release.to_string(),
+                    ]
+                })
+                .collect(),
+        },
         Block::Heading("Plots".into()),
     ];
     blocks.extend(figures.into_iter().map(Block::Figure));

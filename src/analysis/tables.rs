@@ -85,6 +85,13 @@ pub struct CompressionRow {
     /// Its 99th percentile.
     #[serde(default)]
     pub release_inertial_number_p99: Option<f64>,
+    /// Median length of the releases that ended since the last state, steps (the upper edge of
+    /// its half-decade bin).
+    #[serde(default)]
+    pub release_steps_p50: Option<f64>,
+    /// Steps of the longest release that ended since the last state.
+    #[serde(default)]
+    pub release_steps_max: u64,
     /// Crushes since the last state of grains that touched (or were) a fragment whose release
     /// was unfinished.
     #[serde(default)]

@@ -185,6 +185,11 @@ pub struct ReleaseLedger {
     /// [`RELEASE_BINS`] bins of a half-decade from 1e-6 (the first bin takes all below, the
     /// last all above): one count per release per check.
     pub inertial_number_counts: [u64; RELEASE_BINS],
+    /// Releases that ended, by their length in steps: half-decades from 1e3 (the first bin
+    /// takes all shorter, the last all longer, up to 1e7).
+    pub duration_counts: [u64; RELEASE_BINS - 6],
+    /// Steps of the longest release that ended.
+    pub longest_steps: u64,
 }
 
 /// Bins of [`ReleaseLedger::inertial_number_counts`]: half-decades from 1e-6 to 10.
@@ -217,6 +222,28 @@ impl ReleaseLedger {
             }
         }
         Some(f64::INFINITY)
+    }
+
+    /// Counts a release that ended after `steps` steps.
+    fn count_duration(&mut self, steps: u64) {
+        let bin = (((steps.max(1) as f64).log10() - 3.0) * 2.0).floor();
+        let last = (self.duration_counts.len() - 1) as f64;
+        self.duration_counts[bin.clamp(0.0, last) as usize] += 1;
+        self.longest_steps = self.longest_steps.max(steps);
+    }
+
+    /// The length (steps) below which a fraction `q` of the ended releases lie (the upper
+    /// edge of its half-decade bin); `None` when none ended.
+    pub fn duration_quantile(&self, q: f64) -> Option<f64> {
+        let total: u64 = self.duration_counts.iter().sum();
+        let mut seen = 0;
+        for (b, &n) in self.duration_counts.iter().enumerate() {
+            seen += n;
+            if total > 0 && seen as f64 >= q * total as f64 {
+                return Some(10f64.powf((b as f64 + 1.0) / 2.0 + 3.0));
+            }
+        }
+        None
     }
 
     /// Adds `o` to this ledger (maxima taken, counts summed).
@@ -638,6 +665,11 @@ impl Crusher {
                 paces.push((pair, speed(rho) * w.solver.dt, cap));
             }
             grains.extend([a, b]);
+        }
+        for (key, born) in &self.release_births {
+            if !births.contains_key(key) {
+                self.release.count_duration(w.step - born);
+            }
         }
         self.release_births = births;
         w.contacts.set_release_paces(&paces);

@@ -265,6 +265,8 @@ impl RunOutput {
             release_inertial_number: rec.release.max_inertial_number,
             release_inertial_number_p50: rec.release.inertial_number_quantile(0.5),
             release_inertial_number_p99: rec.release.inertial_number_quantile(0.99),
+            release_steps_p50: rec.release.duration_quantile(0.5),
+            release_steps_max: rec.release.longest_steps,
             crushes_near_release: rec.release.events_near_release,
             void_ratio_at_target: rec.void_ratio_at_target,
             ..Default::default()

@@ -226,6 +226,12 @@ pub struct CrushingSummary {
     pub release_fraction_above_goal: f64,
     /// Fastest particle measured in a release, m/s.
     pub release_peak_speed_m_s: f64,
+    /// Median length of a release, steps (upper edge of its half-decade bin).
+    pub release_steps_p50: Option<f64>,
+    /// Its 90th percentile.
+    pub release_steps_p90: Option<f64>,
+    /// The longest release, steps.
+    pub release_steps_max: u64,
     /// Crushes of grains that touched (or were) a fragment in an unfinished release.
     pub crushes_near_release: usize,
 }
@@ -343,6 +349,9 @@ impl RunSummary {
                 release_inertial_number_p99: releases.inertial_number_quantile(0.99),
                 release_fraction_above_goal: above as f64 / total.max(1) as f64,
                 release_peak_speed_m_s: releases.peak_speed_m_s,
+                release_steps_p50: releases.duration_quantile(0.5),
+                release_steps_p90: releases.duration_quantile(0.9),
+                release_steps_max: releases.longest_steps,
                 crushes_near_release: releases.events_near_release,
             },
             n_crush_events: t.crusher.events.len(),

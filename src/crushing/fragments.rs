@@ -190,25 +190,6 @@ impl FragmentPattern {
         }
     }
 
-    /// Fraction of the parent's volume that the fragments' overlaps hide at birth,
-    /// `(Σ V_fragment − V(∪ fragments)) / V_parent`: what their release must open (0.31 for
-    /// `two-spheres`, 0.35 for `four-spheres`, 0 for the touching `apollonian` spheres).
-    pub fn birth_overlap_fraction(&self) -> f64 {
-        use crate::analysis::union::{CellRegion, sphere_volume, union_volume};
-        static CACHE: std::sync::OnceLock<[f64; 3]> = std::sync::OnceLock::new();
-        let all = CACHE.get_or_init(|| {
-            [Self::TwoSpheres, Self::FourSpheres, Self::Apollonian].map(|pattern| {
-                let axes = [DVec3::X, DVec3::Y, DVec3::Z];
-                let f = pattern.fragments(1.0, axes, 0.0);
-                let pos: Vec<DVec3> = f.iter().map(|f| f.offset).collect();
-                let radius: Vec<f64> = f.iter().map(|f| f.radius).collect();
-                let v = union_volume(&pos, &radius, &vec![0; f.len()], &CellRegion::unbounded());
-                v.hidden_m3() / sphere_volume(1.0)
-            })
-        });
-        all[*self as usize]
-    }
-
     /// Diameter ratio of the largest fragment to the parent.
     pub fn size_ratio(&self) -> f64 {
         match self {

@@ -384,8 +384,8 @@ fn run_report(
             ("wall time (s)".into(), num(g("wall_seconds"))),
         ]),
         Block::Heading("Recorded states".into()),
-        Block::Table {
-            header: [
+        states_table(
+            &[
                 "stage",
                 "σ_v (MPa)",
                 "e",
@@ -397,35 +397,30 @@ fn run_report(
                 "B_r",
                 "B_r*",
                 "crushed fraction",
-            ]
-            .map(String::from)
-            .to_vec(),
-            rows: t
-                .rows
-                .iter()
-                .map(|r| {
-                    vec![
-                        r.stage.to_string(),
-                        mpa(Some(r.sigma_v_pa)),
-                        num(Some(r.void_ratio)),
-                        num(Some(r.k0)),
-                        r.n_particles.to_string(),
-                        r.n_crushed.to_string(),
-                        mm(r.d50_m),
-                        num(r.cu),
-                        num(r.br_hardin),
-                        num(r.br_einav),
-                        num(Some(r.crushed_fraction)),
-                    ]
-                })
-                .collect(),
-        },
+            ],
+            &t.rows,
+            |r| {
+                vec![
+                    r.stage.to_string(),
+                    mpa(Some(r.sigma_v_pa)),
+                    num(Some(r.void_ratio)),
+                    num(Some(r.k0)),
+                    r.n_particles.to_string(),
+                    r.n_crushed.to_string(),
+                    mm(r.d50_m),
+                    num(r.cu),
+                    num(r.br_hardin),
+                    num(r.br_einav),
+                    num(Some(r.crushed_fraction)),
+                ]
+            },
+        ),
         Block::Heading("Making room: the solid and the releases per stage".into()),
         Block::Paragraph(
             "The void ratio is the geometric one (the union of the spheres in the cell); the nominal one counts overlaps twice. The releases of the fragments' birth overlaps open a volume ΔV against σ_v; their work goes into friction, damping and the platen (energy.csv). docs/crushing.md, \"Fragments that make room\".".into(),
         ),
-        Block::Table {
-            header: [
+        states_table(
+            &[
                 "stage",
                 "e",
                 "e nominal",
@@ -437,33 +432,40 @@ fn run_report(
                 "I_sep median",
                 "I_sep 99 %",
                 "crushes near a release",
-            ]
-            .map(String::from)
-            .to_vec(),
-            rows: t
-                .rows
-                .iter()
-                .map(|r| {
-                    vec![
-                        r.stage.to_string(),
-                        num(Some(r.void_ratio)),
-                        num(Some(r.void_ratio_nominal)),
-                        num(Some(100.0 * r.hidden_volume_fraction)),
-                        num(r.void_ratio_at_target.map(|e| r.void_ratio - e)),
-                        num(Some(r.release_volume_m3 * 1e9)),
-                        num(Some(r.release_sigma_dv_j)),
-                        num(Some(r.release_work_j)),
-                        num(r.release_inertial_number_p50),
-                        num(r.release_inertial_number_p99),
-                        r.crushes_near_release.to_string(),
-                    ]
-                })
-                .collect(),
-        },
+            ],
+            &t.rows,
+            |r| {
+                vec![
+                    r.stage.to_string(),
+                    num(Some(r.void_ratio)),
+                    num(Some(r.void_ratio_nominal)),
+                    num(Some(100.0 * r.hidden_volume_fraction)),
+                    num(r.void_ratio_at_target.map(|e| r.void_ratio - e)),
+                    num(Some(r.release_volume_m3 * 1e9)),
+                    num(Some(r.release_sigma_dv_j)),
+                    num(Some(r.release_work_j)),
+                    num(r.release_inertial_number_p50),
+                    num(r.release_inertial_number_p99),
+                    r.crushes_near_release.to_string(),
+                ]
+            },
+        ),
         Block::Heading("Plots".into()),
     ];
     blocks.extend(figures.into_iter().map(Block::Figure));
     blocks.push(Block::Heading("Config".into()));
     blocks.push(Block::Pre(t.config.to_toml()));
     blocks
+}
+
+/// A table of the recorded states: `header`, and one row per state from `cells`.
+fn states_table(
+    header: &[&str],
+    rows: &[CompressionRow],
+    cells: impl Fn(&CompressionRow) -> Vec<String>,
+) -> Block {
+    Block::Table {
+        header: header.iter().map(|h| h.to_string()).collect(),
+        rows: rows.iter().map(cells).collect(),
+    }
 }

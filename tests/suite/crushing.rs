@@ -445,6 +445,18 @@ fn engine_copes_with_tenfold_growth_and_wide_radii() {
     );
 }
 
+/// 150 weak grains (σ_ref 8 MPa) that crush from about 1 MPa, released twenty times faster than
+/// the default pace to keep the tests short (the bounds they check are the same).
+fn weak_sample() -> grainbreak::protocol::config::Config {
+    let mut c = grainbreak::protocol::config::Config::default();
+    c.sample.n_particles = 150;
+    c.sample.initial_void_ratio = 0.75;
+    c.sample.preparation_attempts = 1;
+    c.crushing.sigma_ref_pa = 8e6;
+    c.crushing.release_inertial_number = 0.02;
+    c
+}
+
 /// A crushing run is bit-identical on 1 and 2 threads (events, positions, records).
 #[test]
 fn crushing_run_is_identical_on_one_and_two_threads() {
@@ -452,13 +464,7 @@ fn crushing_run_is_identical_on_one_and_two_threads() {
     use grainbreak::analysis::grading::GradingCurve;
     use grainbreak::protocol::OedometerTest;
     use grainbreak::protocol::config::Config;
-    let mut c = Config::default();
-    c.sample.n_particles = 150;
-    c.sample.initial_void_ratio = 0.75;
-    c.sample.preparation_attempts = 1;
-    c.crushing.sigma_ref_pa = 8e6;
-    // A fast release: this test is about determinism, not quasi-statics.
-    c.crushing.release_inertial_number = 0.02;
+    let mut c = weak_sample();
     // Not a multiple of the equilibrium checks' interval: between those, the pair stages keep
     // only the per-particle sums, and the crushing checks in between must still read the
     // per-pair results of their own step (stress asserts that they are not stale).
@@ -558,13 +564,7 @@ fn fragments_make_room_and_the_void_ratio_is_the_geometric_one() {
         }
     }
 
-    let mut c = Config::default();
-    c.sample.n_particles = 150;
-    c.sample.initial_void_ratio = 0.75;
-    c.sample.preparation_attempts = 1;
-    c.crushing.sigma_ref_pa = 8e6;
-    // Twenty times the default pace, to keep the test short; the bounds are the same.
-    c.crushing.release_inertial_number = 0.02;
+    let mut c = weak_sample();
     c.loading.stages_pa = vec![1e5, 1.5e6, 3e6];
     let g = GradingCurve::uniform(c.sample.grading.d_min_m, c.sample.grading.d_max_m);
     let mut t = OedometerTest::prepare(&c, &g, None, &mut |_| Ok(())).unwrap();

@@ -463,7 +463,6 @@ fn crushing_run_is_identical_on_one_and_two_threads() {
     use super::{Collect, bits, on_threads, record_bits};
     use grainbreak::analysis::grading::GradingCurve;
     use grainbreak::protocol::OedometerTest;
-    use grainbreak::protocol::config::Config;
     let mut c = weak_sample();
     // Not a multiple of the equilibrium checks' interval: between those, the pair stages keep
     // only the per-particle sums, and the crushing checks in between must still read the
@@ -502,7 +501,6 @@ fn crushing_run_is_identical_on_one_and_two_threads() {
 #[test]
 fn fragments_make_room_and_the_void_ratio_is_the_geometric_one() {
     use grainbreak::analysis::grading::GradingCurve;
-    use grainbreak::protocol::config::Config;
     use grainbreak::protocol::{Observer, OedometerTest, Record};
     use rand::{RngExt, SeedableRng};
 

@@ -547,6 +547,15 @@ mod tests {
     }
 
     #[test]
+    fn a_poor_fit_or_a_negative_dimension_is_not_fractal_yet() {
+        assert!(is_fractal(Some(2.5), Some(0.99)));
+        assert!(is_fractal(Some(0.0), Some(FRACTAL_MIN_R_SQUARED)));
+        assert!(!is_fractal(Some(2.5), Some(0.9)));
+        assert!(!is_fractal(Some(-0.3), Some(0.99)));
+        assert!(!is_fractal(None, Some(0.99)) && !is_fractal(Some(2.5), None));
+    }
+
+    #[test]
     fn fractal_curve_gives_its_dimension() {
         // F = 100 (d/2 mm)^{3−2.5} exactly at the sieves: a straight line in log–log.
         let s = sieve_series(0.01e-3, 2e-3);

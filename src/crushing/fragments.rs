@@ -18,6 +18,12 @@ pub enum Placement {
     /// the siblings just touch; what overlap remains is released.
     #[default]
     Voids,
+    /// Shrink and re-insert (after geoLAMMPS' `fix crushing`): the largest fragment stays at
+    /// the parent's centre, shrunk until it touches nothing, and the rest of the parent's
+    /// volume goes into the voids nearby as spheres that overlap nothing, halved by volume
+    /// until they fit, down to the comminution limit; what still finds no room stays inside
+    /// the envelope and is released. The fragment sizes are then not the pattern's.
+    Reinsert,
 }
 
 /// A body a fragment may not press into further than its parent did.
@@ -63,13 +69,11 @@ pub fn spread_into_voids(frags: &[Fragment], x: DVec3, obstacles: &[Obstacle]) -
     if axis == DVec3::ZERO || touch.is_nan() || touch <= 1.0 {
         return frags.to_vec();
     }
-    let golden = PI * (3.0 - 5f64.sqrt());
-    let turns = std::iter::once(glam::DQuat::IDENTITY).chain((0..SPREAD_DIRECTIONS).map(|k| {
-        let z = 1.0 - (2.0 * k as f64 + 1.0) / SPREAD_DIRECTIONS as f64;
-        let s = (1.0 - z * z).sqrt();
-        let phi = golden * k as f64;
-        glam::DQuat::from_rotation_arc(axis, DVec3::new(s * phi.cos(), s * phi.sin(), z))
-    }));
+    let turns = std::iter::once(glam::DQuat::IDENTITY).chain(
+        fibonacci_sphere(SPREAD_DIRECTIONS)
+            .into_iter()
+            .map(|d| glam::DQuat::from_rotation_arc(axis, d)),
+    );
     let mut best = (1.0, glam::DQuat::IDENTITY);
     for turn in turns {
         let lambda = frags
@@ -90,6 +94,120 @@ pub fn spread_into_voids(frags: &[Fragment], x: DVec3, obstacles: &[Obstacle]) -
         .map(|f| Fragment {
             offset: turn * f.offset * lambda,
             radius: f.radius,
+        })
+        .collect()
+}
+
+/// Radii from the parent's centre, as fractions of its radius, at which [`reinsert`] looks for
+/// room, nearest first.
+const REINSERT_SHELLS: [f64; 7] = [0.6, 0.8, 1.0, 1.2, 1.4, 1.7, 2.0];
+
+/// How far [`reinsert`] places fragments from the parent's centre, in parent radii: the farthest
+/// shell plus the largest fragment (a pattern's fragments are at most 0.8 of the parent).
+pub const REINSERT_REACH: f64 = 2.8;
+
+/// Shrink and re-insert ([`Placement::Reinsert`]): the fragments `frags` of a parent of radius
+/// `r` (m) centred at `x`, placed so that none overlaps an obstacle (their allowed overlaps
+/// are not used) or another, where there is room. The largest stays at the centre, shrunk to
+/// the room there; the rest of the volume (the other fragments and what the shrinking took)
+/// goes, largest first, to the nearest point of [`REINSERT_SHELLS`] × 48 directions where it
+/// fits, halved by volume while it does not and its radius stays at least `smallest_m`; what
+/// then still does not fit stays inside the envelope, at the direction with most room, to be
+/// released. The volume is kept exactly (the halves are `2^{-1/3}` of the radius).
+pub fn reinsert(
+    frags: &[Fragment],
+    x: DVec3,
+    r: f64,
+    obstacles: &[Obstacle],
+    smallest_m: f64,
+) -> Vec<Fragment> {
+    let Some(largest) = frags.iter().map(|f| f.radius).reduce(f64::max) else {
+        return Vec::new();
+    };
+    let directions = fibonacci_sphere(SPREAD_DIRECTIONS);
+    let mut placed: Vec<Fragment> = Vec::new();
+    let room = |c: DVec3, placed: &[Fragment]| -> f64 {
+        let others = placed
+            .iter()
+            .map(|f| (c - (x + f.offset)).length() - f.radius);
+        obstacles
+            .iter()
+            .map(|o| clearance(c, o))
+            .chain(others)
+            .fold(f64::INFINITY, f64::min)
+    };
+    let central = largest.min(room(x, &placed)).max(0.0);
+    let cube = |a: f64| a * a * a;
+    let mut pool: Vec<f64> = frags.iter().map(|f| f.radius).collect();
+    let at = pool.iter().position(|&q| q == largest).unwrap_or(0);
+    pool.remove(at);
+    if central > 0.0 {
+        placed.push(Fragment {
+            offset: DVec3::ZERO,
+            radius: central,
+        });
+    }
+    // What the shrinking took, as one sphere of that volume.
+    if central < largest {
+        pool.push((cube(largest) - cube(central)).cbrt());
+    }
+    while let Some(q) = pool.iter().copied().reduce(f64::max) {
+        let at = pool.iter().position(|&p| p == q).unwrap_or(0);
+        pool.remove(at);
+        let spot = REINSERT_SHELLS.iter().find_map(|&shell| {
+            directions
+                .iter()
+                .map(|&u| u * (shell * r))
+                .filter(|&o| room(x + o, &placed) >= q)
+                .max_by(|a, b| room(x + *a, &placed).total_cmp(&room(x + *b, &placed)))
+        });
+        match spot {
+            Some(offset) => placed.push(Fragment { offset, radius: q }),
+            None if q * 0.5f64.cbrt() >= smallest_m => pool.extend([q * 0.5f64.cbrt(); 2]),
+            None => {
+                // Inside the envelope, where the room is largest: it overlaps its siblings
+                // (released) and no neighbour more than the parent did.
+                let u = directions
+                    .iter()
+                    .copied()
+                    .max_by(|a, b| {
+                        let c = |u: DVec3| room(x + u * (r - q), &placed);
+                        c(*a).total_cmp(&c(*b))
+                    })
+                    .unwrap_or(DVec3::X);
+                placed.push(Fragment {
+                    offset: u * (r - q),
+                    radius: q,
+                });
+            }
+        }
+    }
+    placed
+}
+
+/// The gap between a sphere centred at `c` and obstacle `o` (its surface, m): how large a
+/// sphere there may be.
+fn clearance(c: DVec3, o: &Obstacle) -> f64 {
+    match o.shape {
+        ObstacleShape::Sphere(q, rq) => (c - q).length() - rq,
+        ObstacleShape::Wall(WallShape::Plane { point, normal }) => (c - point).dot(normal),
+        ObstacleShape::Wall(WallShape::CylinderInside {
+            center_x,
+            center_y,
+            radius,
+        }) => radius - ((c.x - center_x).powi(2) + (c.y - center_y).powi(2)).sqrt(),
+    }
+}
+
+/// `n` unit vectors spread evenly over the sphere (a Fibonacci lattice).
+fn fibonacci_sphere(n: usize) -> Vec<DVec3> {
+    let golden = PI * (3.0 - 5f64.sqrt());
+    (0..n)
+        .map(|k| {
+            let z = 1.0 - (2.0 * k as f64 + 1.0) / n as f64;
+            let s = (1.0 - z * z).sqrt();
+            let phi = golden * k as f64;
+            DVec3::new(s * phi.cos(), s * phi.sin(), z)
         })
         .collect()
 }
@@ -304,7 +422,7 @@ mod tests {
     }
 
     /// The least clearance of `frags` (about `x`) from the obstacles, beyond what each may keep.
-    fn clearance(frags: &[Fragment], x: DVec3, obstacles: &[Obstacle]) -> f64 {
+    fn clearance_of(frags: &[Fragment], x: DVec3, obstacles: &[Obstacle]) -> f64 {
         frags
             .iter()
             .flat_map(|f| {
@@ -370,8 +488,8 @@ mod tests {
             allowed_overlap: 0.0,
         });
         let spread = spread_into_voids(&halves, x, &obstacles);
-        assert!(clearance(&spread, x, &obstacles) >= -1e-12);
-        assert!(clearance(&halves, x, &obstacles) >= -1e-12);
+        assert!(clearance_of(&spread, x, &obstacles) >= -1e-12);
+        assert!(clearance_of(&halves, x, &obstacles) >= -1e-12);
         let com: DVec3 = spread.iter().map(|f| f.offset).sum();
         assert!(com.length() < 1e-12);
         let gap = (spread[0].offset - spread[1].offset).length();
@@ -402,10 +520,72 @@ mod tests {
             }))
             .collect();
         let kept = spread_into_voids(&halves, x, &boxed);
-        assert!(clearance(&kept, x, &boxed) >= -1e-12);
+        assert!(clearance_of(&kept, x, &boxed) >= -1e-12);
         // Touching patterns are left alone.
         let apo = FragmentPattern::Apollonian.fragments(r, dirs(), 0.3);
         assert_eq!(spread_into_voids(&apo, x, &[]), apo);
+    }
+
+    #[test]
+    fn reinserted_fragments_keep_the_volume_and_overlap_nothing_where_there_is_room() {
+        let r = 1.0;
+        let x = DVec3::new(0.0, 0.0, 3.0);
+        let cube = |f: &[Fragment]| f.iter().map(|q| q.radius.powi(3)).sum::<f64>();
+        for pattern in [FragmentPattern::TwoSpheres, FragmentPattern::FourSpheres] {
+            let frags = pattern.fragments(r, dirs(), 0.3);
+            // A neighbour pressed into the parent by 0.3 r, a platen below it, the ring far.
+            let obstacles = [
+                Obstacle {
+                    shape: ObstacleShape::Sphere(x + DVec3::new(1.7, 0.0, 0.0), 1.0),
+                    allowed_overlap: 0.3,
+                },
+                Obstacle {
+                    shape: ObstacleShape::Wall(WallShape::Plane {
+                        point: DVec3::new(0.0, 0.0, 1.8),
+                        normal: DVec3::Z,
+                    }),
+                    allowed_overlap: 0.0,
+                },
+            ];
+            let placed = reinsert(&frags, x, r, &obstacles, 0.05);
+            assert!(
+                (cube(&placed) - cube(&frags)).abs() < 1e-12,
+                "{pattern:?}: volume"
+            );
+            // Nothing overlaps: the obstacles (strictly) or each other.
+            let strict: Vec<Obstacle> = obstacles
+                .iter()
+                .map(|o| Obstacle {
+                    allowed_overlap: 0.0,
+                    ..*o
+                })
+                .collect();
+            assert!(clearance_of(&placed, x, &strict) >= -1e-12, "{pattern:?}");
+            for (a, fa) in placed.iter().enumerate() {
+                for fb in &placed[a + 1..] {
+                    let gap = (fa.offset - fb.offset).length() - fa.radius - fb.radius;
+                    assert!(gap >= -1e-12, "{pattern:?}: fragments overlap by {gap}");
+                }
+            }
+            // The centre one is shrunk to the room left by the neighbour's 0.3 r overlap.
+            assert!((placed[0].radius - 0.7f64.min(frags[0].radius)).abs() < 1e-12);
+            assert_eq!(placed[0].offset, DVec3::ZERO);
+        }
+        // Boxed in: what finds no room stays inside the envelope.
+        let boxed: Vec<Obstacle> = fibonacci_sphere(200)
+            .into_iter()
+            .map(|d| Obstacle {
+                shape: ObstacleShape::Sphere(x + d * 1.3, 0.31),
+                allowed_overlap: 0.0,
+            })
+            .collect();
+        let halves = FragmentPattern::TwoSpheres.fragments(r, dirs(), 0.0);
+        let kept = reinsert(&halves, x, r, &boxed, 0.5);
+        assert!((cube(&kept) - cube(&halves)).abs() < 1e-12);
+        assert!(
+            kept.iter()
+                .all(|f| f.offset.length() + f.radius <= r + 1e-12)
+        );
     }
 
     #[test]

@@ -526,7 +526,13 @@ impl Crusher {
         let mut events = Vec::new();
         // Each parent's fragments, as a range of `added`.
         let mut broods: HashMap<usize, std::ops::Range<usize>> = HashMap::new();
-        let near = (prm.placement == Placement::Voids).then(|| Neighbourhood::new(p));
+        let reach = match prm.placement {
+            Placement::Envelope => None,
+            // A fragment spread to where its sibling just touches it reaches 1.59 r.
+            Placement::Voids => Some(2.6),
+            Placement::Reinsert => Some(fragments::REINSERT_REACH),
+        };
+        let near = reach.map(|reach| Neighbourhood::new(p, reach));
         for &(k, g) in parents {
             keep[k] = false;
             let (x, r, v, om) = (p.pos[k], p.radius[k], p.vel[k], p.omega[k]);
@@ -539,7 +545,12 @@ impl Crusher {
             let mut frags = prm.pattern.fragments(r, dirs, angle);
             if let Some(near) = &near {
                 let obstacles = near.obstacles(w, k, &keep, &added);
-                frags = spread_into_voids(&frags, x, &obstacles);
+                frags = match prm.placement {
+                    Placement::Reinsert => {
+                        fragments::reinsert(&frags, x, r, &obstacles, 0.5 * prm.strength.d_min_m)
+                    }
+                    _ => spread_into_voids(&frags, x, &obstacles),
+                };
             }
             for f in frags {
                 let id = added.push(x + f.offset, f.radius, prm.density);
@@ -792,14 +803,15 @@ impl Crusher {
 /// The particles of an assembly by cells, for the bodies around a crushed grain.
 struct Neighbourhood {
     size: f64,
+    reach: f64,
     cells: HashMap<[i64; 3], Vec<usize>>,
 }
 
 impl Neighbourhood {
-    /// Cells of `2.6 r_max`: a fragment spread to the point where its sibling just touches it
-    /// reaches `1.59 r` from its parent's centre, so every body it may meet is within a cell.
-    fn new(p: &ParticleSet) -> Self {
-        let size = 2.6 * p.radius_range().1.max(f64::MIN_POSITIVE);
+    /// For fragments that reach at most `reach` parent radii from its centre: cells of
+    /// `(reach + 1) r_max`, so that every body they may meet is within a cell.
+    fn new(p: &ParticleSet, reach: f64) -> Self {
+        let size = (reach + 1.0) * p.radius_range().1.max(f64::MIN_POSITIVE);
         let mut cells: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
         for (k, &x) in p.pos.iter().enumerate() {
             cells
@@ -807,7 +819,7 @@ impl Neighbourhood {
                 .or_default()
                 .push(k);
         }
-        Neighbourhood { size, cells }
+        Neighbourhood { size, reach, cells }
     }
 
     /// What the fragments of parent `k` may not press into further than it did: the
@@ -829,7 +841,10 @@ impl Neighbourhood {
                         continue;
                     };
                     for &q in list {
-                        if keep[q] && q != k && (p.pos[q] - x).length() < 2.6 * r + p.radius[q] {
+                        if keep[q]
+                            && q != k
+                            && (p.pos[q] - x).length() < self.reach * r + p.radius[q]
+                        {
                             out.push(sphere(p.pos[q], p.radius[q]));
                         }
                     }
@@ -837,7 +852,7 @@ impl Neighbourhood {
             }
         }
         for a in 0..added.len() {
-            if (added.pos[a] - x).length() < 2.6 * r + added.radius[a] {
+            if (added.pos[a] - x).length() < self.reach * r + added.radius[a] {
                 out.push(sphere(added.pos[a], added.radius[a]));
             }
         }

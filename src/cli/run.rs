@@ -268,7 +268,14 @@ fn continue_run(
         .as_ref()
         .err()
         .and_then(|e| e.downcast_ref::<StageError>())
-        .is_some_and(|e| !matches!(e, StageError::Stopped(_) | StageError::NotConverged { .. }));
+        .is_some_and(|e| {
+            !matches!(
+                e,
+                StageError::Stopped(_)
+                    | StageError::NotConverged { .. }
+                    | StageError::LostFinesOverfill { .. }
+            )
+        });
     if fault {
         test.world.refresh_pair_results();
         output

@@ -236,8 +236,7 @@ pub struct CrushingSummary {
     pub crushes_near_release: usize,
 }
 
-/// Solid fraction at which lost fines are taken to pack (item 4 of the honest-volume rule).
-pub const FINES_SOLID_FRACTION: f64 = 0.6;
+pub use crate::protocol::oedometer::FINES_SOLID_FRACTION;
 
 impl RunSummary {
     /// The summary of test `t` with its records `recs`, `threads` workers and `wall` seconds;
@@ -397,10 +396,5 @@ impl VolumeSummary {
 /// The lost volume packed as fines at [`FINES_SOLID_FRACTION`], over the void volume of the
 /// spheres' skeleton in `cell`.
 pub fn lost_fines_to_voids(cell: &CellRegion, v: &crate::protocol::oedometer::VolumeState) -> f64 {
-    let voids = cell.volume() - v.union.union_m3;
-    if voids > 0.0 {
-        v.lost_m3 / FINES_SOLID_FRACTION / voids
-    } else {
-        f64::INFINITY
-    }
+    crate::protocol::oedometer::fines_to_voids(v.lost_m3, cell.volume() - v.union.union_m3)
 }

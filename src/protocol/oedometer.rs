@@ -342,9 +342,37 @@ pub enum StageError {
         /// Fastest particle.
         id: u64,
     },
+    /// The volume declared lost as fines would no longer fit in the voids of the skeleton.
+    #[error(
+        "the volume declared lost as fines ({lost_m3:.3e} m³), packed at a solid fraction of {FINES_SOLID_FRACTION}, is {ratio:.2} times the voids of the spheres' skeleton at step {step}: the sample's void ratio would count solid that cannot fit (a pattern that loses mass, crushing.pattern = \"apollonian\", cannot reach this stress; docs/crushing.md)"
+    )]
+    LostFinesOverfill {
+        /// Lost volume, m³.
+        lost_m3: f64,
+        /// [`fines_to_voids`].
+        ratio: f64,
+        /// Step.
+        step: u64,
+    },
     /// Stopped by the observer (or a signal).
     #[error("stopped: {0}")]
     Stopped(String),
+}
+
+/// Solid fraction at which the volume declared lost as fines is taken to pack: the fines must
+/// fit in the voids of the spheres' skeleton at it (SCIENCE.md §5).
+pub const FINES_SOLID_FRACTION: f64 = 0.6;
+
+/// The lost volume `lost_m3` packed as fines at [`FINES_SOLID_FRACTION`], over the void volume
+/// `voids_m3` (infinite when there are no voids).
+pub fn fines_to_voids(lost_m3: f64, voids_m3: f64) -> f64 {
+    if voids_m3 > 0.0 {
+        lost_m3 / FINES_SOLID_FRACTION / voids_m3
+    } else if lost_m3 > 0.0 {
+        f64::INFINITY
+    } else {
+        0.0
+    }
 }
 
 /// The grains of unfinished releases, for a message: empty when there are none.
@@ -574,6 +602,7 @@ pub fn run_stage(
             let state = measure(w, cell, solid_volume);
             check_inside(w, cell)?;
             check_faults(w, ctl.max_overlap_ratio)?;
+            check_lost_fines(w, cell, solid_volume)?;
             let unfinished = crush.unfinished_releases(w, state.sigma_v_pa);
             progress(&StageProgress {
                 stage,
@@ -627,6 +656,26 @@ pub fn run_stage(
             }
         }
     }
+}
+
+/// Fails when the volume lost as fines (the solid the spheres no longer hold, `solid_volume`
+/// the whole solid, m³) would not fit in the voids between the spheres (their nominal volume
+/// taken as the skeleton's: cheap, and above the geometric one by the small hidden volume).
+pub fn check_lost_fines(w: &World, cell: &Cell, solid_volume: f64) -> Result<(), StageError> {
+    let spheres = w.particles.solid_volume();
+    let lost = solid_volume - spheres;
+    if lost <= 1e-9 * solid_volume {
+        return Ok(());
+    }
+    let ratio = fines_to_voids(lost, cell.area() * top_height(w) - spheres);
+    if ratio > 1.0 {
+        return Err(StageError::LostFinesOverfill {
+            lost_m3: lost,
+            ratio,
+            step: w.step,
+        });
+    }
+    Ok(())
 }
 
 /// Fails when a grain has left the cell (through a platen or the ring by more than its radius).
@@ -686,6 +735,15 @@ mod tests {
     /// `v` for a stress error of `err_pa` on a 1e-4 m² platen, stiffness 1e8 N/m, dt 1e-7 s.
     fn v(err_pa: f64, sigma_top_pa: f64, boost: f64) -> f64 {
         SERVO.velocity(sigma_top_pa + err_pa, sigma_top_pa, 1e8, 1e-4, 1e-7, boost)
+    }
+
+    #[test]
+    fn lost_fines_fill_the_voids_at_their_packing_fraction() {
+        // 0.3 m³ of fines at a solid fraction of 0.6 take 0.5 m³ of voids.
+        assert!((fines_to_voids(0.3, 0.5) - 1.0).abs() < 1e-15);
+        assert!((fines_to_voids(0.3, 1.0) - 0.5).abs() < 1e-15);
+        assert_eq!(fines_to_voids(0.0, 0.0), 0.0);
+        assert_eq!(fines_to_voids(0.1, 0.0), f64::INFINITY);
     }
 
     #[test]

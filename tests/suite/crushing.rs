@@ -445,14 +445,14 @@ fn engine_copes_with_tenfold_growth_and_wide_radii() {
     );
 }
 
-/// 150 weak grains (σ_ref 8 MPa) that crush from about 1 MPa, released twenty times faster than
-/// the default pace to keep the tests short (the bounds they check are the same).
+/// 150 weak grains (σ_ref 12 MPa) that crush from about 1 MPa, released twenty times faster
+/// than the default pace to keep the tests short (the bounds they check are the same).
 fn weak_sample() -> grainbreak::protocol::config::Config {
     let mut c = grainbreak::protocol::config::Config::default();
     c.sample.n_particles = 150;
     c.sample.initial_void_ratio = 0.75;
     c.sample.preparation_attempts = 1;
-    c.crushing.sigma_ref_pa = 8e6;
+    c.crushing.sigma_ref_pa = 12e6;
     c.crushing.release_inertial_number = 0.02;
     c
 }

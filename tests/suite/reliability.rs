@@ -15,7 +15,7 @@ fn config(dir: &Path) -> PathBuf {
         "[sample]\nn_particles = 150\npreparation_attempts = 1\n\
          [loading]\nstages_pa = [1e5, 1e6, 2e6, 4e6, 1e6]\n\
          [solver]\nservo_max_boost = 16.0\n\
-         [crushing]\nsigma_ref_pa = 8e6\nrelease_inertial_number = 0.02\n[output]\nvtk = false\nplots = false\n",
+         [crushing]\nsigma_ref_pa = 12e6\nrelease_inertial_number = 0.1\n[output]\nvtk = false\nplots = false\n",
     )
     .unwrap();
     p

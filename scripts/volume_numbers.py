@@ -8,7 +8,7 @@ Each DIR is a run folder (with summary.json) or a folder of them (`seed-*`, or a
 sub-folders holding a summary.json). Per run it prints the steps, wall time, particles, the
 void ratio (geometric and nominal) at the largest stress, the largest hidden volume of any
 record, the releases (median and 99th percentile separation inertial number, peak speed,
-median and longest length), the crushes near a release, and the energy of the releases
+median length per stage and the longest), the crushes near a release, and the energy of the releases
 against Σ σ_v ΔV and where the energy went (friction, damping, platen work: the change of
 each term of energy.csv over the crushing stages, those after the last record without
 crushing). Per NAME it prints the mean and range over its runs.
@@ -66,8 +66,10 @@ def one(d):
         'isep_max': c.get('release_max_inertial_number'),
         'above_goal': c.get('release_fraction_above_goal'),
         'peak_speed': c.get('release_peak_speed_m_s'),
-        'release_steps_p50': c.get('release_steps_p50'),
-        'release_steps_max': c.get('release_steps_max'),
+        'release_steps_p50': [fl(r.get('release_steps_p50')) for r in comp[: k_peak + 1]
+                              if r.get('release_steps_p50') not in (None, '')],
+        'release_steps_max': max((int(fl(r.get('release_steps_max')) or 0) for r in comp
+                                  if r.get('release_steps_max') not in (None, '')), default=None),
         'near_release': c.get('crushes_near_release'),
         'release_j': delta('release_j'),
         'sigma_dv_j': sum(fl(r.get('release_sigma_dv_j')) for r in comp[: k_peak + 1]),

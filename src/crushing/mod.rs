@@ -261,6 +261,37 @@ impl ReleaseLedger {
         {
             *a += b;
         }
+        for (a, b) in self.duration_counts.iter_mut().zip(o.duration_counts) {
+            *a += b;
+        }
+        self.longest_steps = self.longest_steps.max(o.longest_steps);
+    }
+}
+
+#[cfg(test)]
+mod ledger_tests {
+    use super::ReleaseLedger;
+
+    #[test]
+    fn the_ledger_counts_quantiles_and_adds_up() {
+        let mut a = ReleaseLedger::default();
+        for i in [2e-4, 5e-4, 9e-4, 2e-3] {
+            a.count(i);
+        }
+        a.count_duration(40_000);
+        // Half-decade bins: 9e-4 lies in [10^-3.5, 10^-3), 2e-3 in [10^-3, 10^-2.5).
+        assert_eq!(a.inertial_number_quantile(0.75), Some(1e-3));
+        assert!((a.inertial_number_quantile(1.0).unwrap() - 10f64.powf(-2.5)).abs() < 1e-15);
+        assert_eq!(a.inertial_number_quantile(0.1), Some(10f64.powf(-3.5)));
+        let mut b = ReleaseLedger::default();
+        b.count_duration(900_000);
+        b.add(&a);
+        assert_eq!(b.longest_steps, 900_000);
+        assert_eq!(b.duration_counts.iter().sum::<u64>(), 2);
+        assert_eq!(b.inertial_number_counts.iter().sum::<u64>(), 4);
+        // 40,000 steps lie in [10^4.5, 10^5).
+        assert_eq!(b.duration_quantile(0.5), Some(1e5));
+        assert_eq!(ReleaseLedger::default().duration_quantile(0.5), None);
     }
 }
 
